@@ -1,0 +1,51 @@
+"""Typed configuration of the hybrid MPO learner (paper Appendix B)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from fleet_ray.validation import require, require_positive, require_range
+
+
+@dataclass
+class MPOConfig:
+    hidden_sizes: list[int] = field(default_factory=lambda: [256, 256, 256])
+    actor_lr: float = 1e-4
+    critic_lr: float = 5e-4
+    dual_lr: float = 1e-2
+    gamma: float = 0.99
+    retrace_lambda: float = 1.0
+    retrace_steps: int = 6
+    batch_size: int = 3072  # transitions per batch (B)
+    num_batches: int = 20  # batches per learner update (n)
+    num_action_samples: int = 30  # M
+    epsilon: float = 0.1  # E-step KL bound (temperature dual)
+    epsilon_mean: float = 0.1  # epsilon_mu
+    epsilon_stddev: float = 0.001  # epsilon_sigma
+    epsilon_discrete: float = 0.1  # epsilon_d
+    tau_critic: float = 0.01  # tau_c: target critic update rate
+    tau_actor: float = 0.95  # tau_a (meaning documented in docs/learner.md)
+    group_kl_discrete: float = 0.6  # lambda_d, paper Eq. (agent)
+    group_kl_continuous: float = 0.8  # lambda_c, paper Eq. (agent)
+    replay_capacity: int = 300_000
+    min_replay_size: int = 256
+    grad_clip_norm: float = 40.0
+    device: str = "cpu"
+    torch_threads: int = 1
+
+    def __post_init__(self) -> None:
+        require(len(self.hidden_sizes) >= 1 and all(h > 0 for h in self.hidden_sizes),
+                "agent.hidden_sizes", list(self.hidden_sizes), "a non-empty list of positive widths")
+        for name in ("actor_lr", "critic_lr", "dual_lr", "epsilon", "epsilon_mean", "epsilon_stddev",
+                     "epsilon_discrete"):
+            require_positive(f"agent.{name}", getattr(self, name))
+        require_range("agent.gamma", self.gamma, 0.0, 1.0)
+        require_range("agent.retrace_lambda", self.retrace_lambda, 0.0, 1.0)
+        for name in ("retrace_steps", "batch_size", "num_batches", "num_action_samples", "replay_capacity",
+                     "torch_threads"):
+            require(getattr(self, name) >= 1, f"agent.{name}", getattr(self, name), "an integer >= 1")
+        require_range("agent.tau_critic", self.tau_critic, 0.0, 1.0)
+        require_range("agent.tau_actor", self.tau_actor, 0.0, 1.0)
+        require(self.group_kl_discrete >= 0, "agent.group_kl_discrete", self.group_kl_discrete, ">= 0")
+        require(self.group_kl_continuous >= 0, "agent.group_kl_continuous", self.group_kl_continuous, ">= 0")
+        require(self.device == "cpu" or self.device.startswith("cuda"), "agent.device", self.device,
+                "'cpu' or 'cuda[:N]'")

@@ -1,0 +1,139 @@
+"""Hybrid policy and critic networks (paper Section 3.1: pi = pi^c(a^c|s) * pi^d(a^d|s)).
+
+One code path for every gymnasium action space we support: `Box` (continuous only),
+`Discrete` (discrete only) and `Tuple(Box, Discrete)` (the powertrain's torque x gear change).
+An absent part has size 0: its tensors are empty and its terms vanish from every loss.
+
+Contract used by the learner, the group-policy regression and the fleet:
+- `PolicyNet(obs) -> (mean [B, n_cont], std [B, n_cont], logits [B, n_disc])`, the Gaussian
+  in the *normalised* continuous action space [-1, 1]^n_cont.
+- `CriticNet(obs, a_cont [B, n_cont], a_disc_onehot [B, n_disc]) -> q [B]`.
+Both are plain `nn.Module`s of parameters only, so `torch.func.stack_module_state` and
+`functional_call` can evaluate N of them in one batched pass.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+MIN_STD = 1e-3
+
+
+@dataclass(frozen=True)
+class ActionSpec:
+    """What an action is made of: n_cont continuous dims in [low, high], n_disc categories."""
+
+    n_cont: int
+    n_disc: int
+    low: tuple[float, ...] = ()
+    high: tuple[float, ...] = ()
+
+    @staticmethod
+    def from_space(space: gym.Space) -> "ActionSpec":
+        if isinstance(space, gym.spaces.Box):
+            return ActionSpec(int(np.prod(space.shape)), 0, tuple(space.low.ravel().tolist()),
+                              tuple(space.high.ravel().tolist()))
+        if isinstance(space, gym.spaces.Discrete):
+            return ActionSpec(0, int(space.n))
+        if (isinstance(space, gym.spaces.Tuple) and len(space.spaces) == 2
+                and isinstance(space.spaces[0], gym.spaces.Box) and isinstance(space.spaces[1], gym.spaces.Discrete)):
+            box, disc = space.spaces
+            return ActionSpec(int(np.prod(box.shape)), int(disc.n), tuple(box.low.ravel().tolist()),
+                              tuple(box.high.ravel().tolist()))
+        raise TypeError(f"action space {space!r}: expected Box, Discrete or Tuple(Box, Discrete)")
+
+    def to_env(self, a_cont: np.ndarray, a_disc: int):
+        """Map a normalised action (a_cont in [-1, 1]) to the environment's action format."""
+        if self.n_cont:
+            low, high = np.asarray(self.low, np.float32), np.asarray(self.high, np.float32)
+            cont = low + (np.clip(a_cont, -1.0, 1.0) + 1.0) * 0.5 * (high - low)
+            cont = cont.astype(np.float32)
+        if self.n_cont and self.n_disc:
+            return (cont, int(a_disc))
+        if self.n_cont:
+            return cont
+        return int(a_disc)
+
+    def from_env(self, action) -> tuple[np.ndarray, int]:
+        """Inverse of to_env: an environment action -> (normalised a_cont, a_disc)."""
+        if self.n_cont and self.n_disc:
+            cont, disc = action
+        elif self.n_cont:
+            cont, disc = action, 0
+        else:
+            cont, disc = np.zeros(0, np.float32), action
+        cont = np.asarray(cont, np.float32).ravel()
+        if self.n_cont:
+            low, high = np.asarray(self.low, np.float32), np.asarray(self.high, np.float32)
+            cont = 2.0 * (cont - low) / (high - low) - 1.0
+        return cont.astype(np.float32), int(disc)
+
+
+def _obs_scaler(space: gym.spaces.Box) -> tuple[torch.Tensor, torch.Tensor]:
+    """Centre and half-range for finite bounds (identity where a bound is infinite)."""
+    low = np.asarray(space.low, np.float64).ravel()
+    high = np.asarray(space.high, np.float64).ravel()
+    finite = np.isfinite(low) & np.isfinite(high) & (high > low)
+    with np.errstate(invalid="ignore", over="ignore"):
+        centre = np.where(finite, 0.5 * (low + high), 0.0)
+        half = np.where(finite, 0.5 * (high - low), 1.0)
+    return torch.as_tensor(centre, dtype=torch.float32), torch.as_tensor(half, dtype=torch.float32)
+
+
+def mlp(in_dim: int, hidden: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, width in enumerate(hidden):
+        layers.append(nn.Linear(in_dim, width))
+        # Acme-style: layer norm + tanh on the first layer keeps inputs of any scale well-conditioned.
+        layers += [nn.LayerNorm(width), nn.Tanh()] if i == 0 else [nn.ELU()]
+        in_dim = width
+    return nn.Sequential(*layers)
+
+
+class PolicyNet(nn.Module):
+    """Gaussian torque head (mean, std) and softmax gear head over a shared torso."""
+
+    def __init__(self, obs_space: gym.spaces.Box, spec: ActionSpec, hidden: list[int]):
+        super().__init__()
+        self.spec = spec
+        centre, half = _obs_scaler(obs_space)
+        self.register_buffer("obs_centre", centre)
+        self.register_buffer("obs_half", half)
+        self.torso = mlp(int(np.prod(obs_space.shape)), list(hidden))
+        width = hidden[-1]
+        # An absent action part has no head; its outputs are empty tensors.
+        self.mean_head = nn.Linear(width, spec.n_cont) if spec.n_cont else None
+        self.std_head = nn.Linear(width, spec.n_cont) if spec.n_cont else None
+        self.logit_head = nn.Linear(width, spec.n_disc) if spec.n_disc else None
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        h = self.torso((obs - self.obs_centre) / self.obs_half)
+        empty = h[..., :0]
+        if self.mean_head is not None:
+            mean = torch.tanh(self.mean_head(h))
+            std = nn.functional.softplus(self.std_head(h)) + MIN_STD
+        else:
+            mean = std = empty
+        logits = self.logit_head(h) if self.logit_head is not None else empty
+        return mean, std, logits
+
+
+class CriticNet(nn.Module):
+    """Q(s, a^c, a^d): the state, the normalised continuous action and the one-hot gear change."""
+
+    def __init__(self, obs_space: gym.spaces.Box, spec: ActionSpec, hidden: list[int]):
+        super().__init__()
+        self.spec = spec
+        centre, half = _obs_scaler(obs_space)
+        self.register_buffer("obs_centre", centre)
+        self.register_buffer("obs_half", half)
+        self.torso = mlp(int(np.prod(obs_space.shape)) + spec.n_cont + spec.n_disc, list(hidden))
+        self.q_head = nn.Linear(hidden[-1], 1)
+
+    def forward(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc_onehot: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([(obs - self.obs_centre) / self.obs_half, a_cont, a_disc_onehot], dim=-1)
+        return self.q_head(self.torso(x)).squeeze(-1)

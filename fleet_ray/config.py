@@ -1,0 +1,73 @@
+"""The run's typed configuration: one tree of dataclasses, also the Hydra schema.
+
+The entry point (fleet_ray.train) turns Hydra's DictConfig into a RunConfig at the top and
+passes typed objects down; nothing below it reads a DictConfig.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from fleet_ray.agents.config import MPOConfig
+from fleet_ray.env.config import EnvConfig, RewardWeights
+from fleet_ray.routes.config import SCENARIOS, ScenarioConfig
+from fleet_ray.sharing.config import SharingConfig
+from fleet_ray.validation import ConfigError, require, require_positive
+
+SCHEMES = ("individual", "shared", "impala", "modified_impala")
+
+__all__ = [
+    "SCHEMES", "SCENARIOS", "ConfigError", "EnvConfig", "RewardWeights", "ScenarioConfig", "MPOConfig",
+    "SharingConfig", "FleetConfig", "RayConfig", "RunConfig",
+]
+
+
+@dataclass
+class FleetConfig:
+    size: int = 2  # N vehicles
+    num_routes: int = 2  # training routes (work shifts) per vehicle
+    update_interval_s: float = 2500.0  # simulated seconds between learner updates (paper: 2500)
+    checkpoint_every: int = 1  # routes between checkpoints
+
+    def __post_init__(self) -> None:
+        require(self.size >= 1, "fleet.size", self.size, "an integer >= 1")
+        require(self.num_routes >= 1, "fleet.num_routes", self.num_routes, "an integer >= 1")
+        require_positive("fleet.update_interval_s", self.update_interval_s)
+        require(self.checkpoint_every >= 1, "fleet.checkpoint_every", self.checkpoint_every, "an integer >= 1")
+
+
+@dataclass
+class RayConfig:
+    mode: str = "local"  # "local": embedded runtime; "cluster": connect to `address`; "serial": no Ray
+    address: str = ""  # e.g. "auto" or "ray://head:10001" when mode=cluster
+    num_cpus_per_vehicle: float = 0.1
+    num_gpus_per_vehicle: float = 0.0
+    num_cpus_coordinator: float = 0.1
+    num_gpus_coordinator: float = 0.0
+    max_restarts: int = 3
+
+    def __post_init__(self) -> None:
+        require(self.mode in ("local", "cluster", "serial"), "ray.mode", self.mode,
+                "one of ['local', 'cluster', 'serial']")
+        require(self.mode != "cluster" or bool(self.address), "ray.address", self.address,
+                "a cluster address when ray.mode=cluster")
+        for name in ("num_cpus_per_vehicle", "num_gpus_per_vehicle", "num_cpus_coordinator", "num_gpus_coordinator"):
+            require(getattr(self, name) >= 0, f"ray.{name}", getattr(self, name), "a number >= 0")
+        require(self.max_restarts >= 0, "ray.max_restarts", self.max_restarts, "an integer >= 0")
+
+
+@dataclass
+class RunConfig:
+    algo: str = "shared"  # learning scheme, one of SCHEMES
+    seed: int = 0
+    env: EnvConfig = field(default_factory=EnvConfig)
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    agent: MPOConfig = field(default_factory=MPOConfig)
+    sharing: SharingConfig = field(default_factory=SharingConfig)
+    fleet: FleetConfig = field(default_factory=FleetConfig)
+    ray: RayConfig = field(default_factory=RayConfig)
+    resume: bool = False
+    bc_cache_dir: str = ""  # where the cloned OEM policy is cached ("" = ~/.cache/fleet_ray)
+
+    def __post_init__(self) -> None:
+        require(self.algo in SCHEMES, "algo", self.algo, f"one of {list(SCHEMES)}")
+        require(self.seed >= 0, "seed", self.seed, "an integer >= 0")

@@ -1,0 +1,73 @@
+"""fleet_ray's interfaces: read this file first.
+
+The data flow is one way: routes -> environment -> Vehicle (acts, stores, learns) ->
+Coordinator (distils) -> Vehicles. Every part below is a plain Python object; only
+`fleet_ray.fleet.ray_runner` wraps Vehicle and Coordinator in `ray.remote`.
+
+The loop a runner drives, per vehicle and training route (paper Section 3.3 pseudocode):
+
+    route = scenario.sample_training_route(vehicle_idx, rng)
+    for each simulated step:                    # Vehicle.run_route
+        action, logp = learner.act(obs)        # Actor.act
+        learner.observe(transition)            # replay buffer
+        every update_interval_s: learner.update(group_policy)   # Learner.update
+            -> AgentContribution to the coordinator               (shared scheme)
+    metrics = evaluate(learner greedy policy, scenario.eval_route)
+
+and, on the coordinator, whenever contributions have arrived:
+
+    group = group_learner.update(contributions)  # advantage-weighted regression
+    publish GroupPolicy(version, weights) once    # one ray.put for the whole fleet
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Protocol
+
+import numpy as np
+import torch
+
+StateDict = Mapping[str, torch.Tensor]
+
+
+class Actor(Protocol):
+    def act(self, obs: np.ndarray, greedy: bool = False) -> tuple[Any, float]:
+        """An environment action for one observation, and its behaviour log-probability."""
+
+
+class Learner(Actor, Protocol):
+    def observe(self, obs: np.ndarray, action: Any, reward: float, next_obs: np.ndarray,
+                terminated: bool, truncated: bool, behaviour_logp: float) -> None:
+        """Store one transition in the replay buffer."""
+
+    def update(self, group_policy: "GroupPolicy | None" = None) -> dict[str, float]:
+        """One learner update (n batches, each a critic then a policy step); diagnostics out."""
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None: ...
+
+
+@dataclass
+class GroupPolicy:
+    """A published group policy: PolicyNet weights stamped with a version number."""
+
+    version: int
+    weights: dict[str, torch.Tensor]
+
+
+@dataclass
+class AgentContribution:
+    """What a vehicle sends the coordinator after an update (paper Fig. central_framework)."""
+
+    vehicle_id: int
+    policy: dict[str, torch.Tensor]  # pi_i weights
+    critic: dict[str, torch.Tensor]  # Q_i weights
+    states: np.ndarray  # B states sampled at random from its replay buffer, [B, obs_dim]
+    group_version_used: int = -1  # the group policy version its last update regularised towards
+    meta: dict[str, float] = field(default_factory=dict)
+
+
+def state_dict_nbytes(state: Mapping[str, torch.Tensor]) -> int:
+    """Bytes of the tensors in a state dict (what crosses the network)."""
+    return int(sum(t.numel() * t.element_size() for t in state.values()))
