@@ -67,7 +67,11 @@ class RunConfig:
     ray: RayConfig = field(default_factory=RayConfig)
     resume: bool = False
     bc_cache_dir: str = ""  # where the cloned OEM policy is cached ("" = ~/.cache/fleet_ray)
+    bc_steps: int = 20000  # OEM-controller steps collected for behaviour cloning
+    bc_epochs: int = 20
 
     def __post_init__(self) -> None:
         require(self.algo in SCHEMES, "algo", self.algo, f"one of {list(SCHEMES)}")
         require(self.seed >= 0, "seed", self.seed, "an integer >= 0")
+        require(self.bc_steps >= 1, "bc_steps", self.bc_steps, "an integer >= 1")
+        require(self.bc_epochs >= 1, "bc_epochs", self.bc_epochs, "an integer >= 1")

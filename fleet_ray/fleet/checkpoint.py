@@ -1,0 +1,77 @@
+"""Atomic checkpoints: write to a temporary file, fsync, rename; load with weights_only=True.
+
+A checkpoint is a dict of tensors, numbers, strings, lists and dicts (what
+`torch.load(weights_only=True)` accepts), so loading never unpickles arbitrary objects.
+Each owner keeps its last `keep` checkpoints; `load_latest` falls back to an older one when
+the newest is truncated or corrupt, and says so.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+log = logging.getLogger(__name__)
+_NAME = re.compile(r"^ckpt_(\d{6})\.pt$")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint file cannot be read."""
+
+
+def save_atomic(obj: dict[str, Any], path: Path) -> None:
+    """Write obj to path so that a reader sees either the old file or the whole new one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load(path: Path) -> dict[str, Any]:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # truncated zip, bad pickle, wrong type: all mean "unreadable"
+        raise CheckpointError(f"checkpoint {path} is unreadable ({type(err).__name__}: {err})") from err
+
+
+class CheckpointDir:
+    """ckpt_NNNNNN.pt files of one owner (a vehicle or the coordinator), numbered by progress."""
+
+    def __init__(self, directory: Path, keep: int = 2):
+        self.directory = Path(directory)
+        self.keep = keep
+
+    def paths(self) -> list[Path]:
+        if not self.directory.exists():
+            return []
+        found = [(int(m.group(1)), p) for p in self.directory.iterdir() if (m := _NAME.match(p.name))]
+        return [p for _, p in sorted(found)]
+
+    def save(self, index: int, obj: dict[str, Any]) -> Path:
+        path = self.directory / f"ckpt_{index:06d}.pt"
+        save_atomic(obj, path)
+        for old in self.paths()[:-self.keep]:
+            old.unlink(missing_ok=True)
+        return path
+
+    def load_latest(self) -> tuple[int, dict[str, Any]] | None:
+        """(index, state) of the newest readable checkpoint, or None if there is none."""
+        for path in reversed(self.paths()):
+            try:
+                return int(_NAME.match(path.name).group(1)), load(path)
+            except CheckpointError as err:
+                log.warning("%s; falling back to the previous checkpoint", err)
+        return None

@@ -1,0 +1,119 @@
+"""The run folder's outputs, written by the driver: metrics/timings Parquet, TensorBoard, summary.
+
+Rows are keyed by (vehicle, route_idx): a route re-run after a crash or a resume replaces its
+row, so the tables never hold duplicates.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from fleet_ray.config import RunConfig
+from fleet_ray.fleet.vehicle import SegmentOutput
+from fleet_ray.logging.writers import (FLEET_METRICS, METRIC_COLUMNS, TIMING_COLUMNS, ParquetTable,
+                                       TensorBoardLogger)
+
+_NAN = float("nan")
+
+
+class RunOutputs:
+    def __init__(self, cfg: RunConfig, run_dir: Path, run_id: str | None = None):
+        self.cfg = cfg
+        self.run_dir = Path(run_dir)
+        self.run_id = run_id or self.run_dir.name
+        self.t0 = time.time()
+        self.metrics = ParquetTable(self.run_dir / "metrics.parquet", METRIC_COLUMNS,
+                                    ParquetTable.read_rows(self.run_dir / "metrics.parquet") if cfg.resume else ())
+        self.timings = ParquetTable(self.run_dir / "timings.parquet", TIMING_COLUMNS,
+                                    ParquetTable.read_rows(self.run_dir / "timings.parquet") if cfg.resume else ())
+        self.tb = TensorBoardLogger(self.run_dir / "tb", cfg.fleet.size)
+        self.busy_cpu_s = 0.0  # simulation + learning + distillation CPU time, all processes
+        self.bytes_moved = 0
+        self._learner_index: dict[int, int] = {}
+        self._coord_index = sum(1 for r in self.timings.rows if r["vehicle"] == -1)
+
+    def keep_routes(self, routes_done: Mapping[int, int]) -> None:
+        """On resume: drop rows of routes the vehicles' checkpoints do not include."""
+        self.metrics.rows = [r for r in self.metrics.rows if r["route_idx"] < routes_done.get(r["vehicle"], 0)]
+        self.metrics.flush()
+
+    def on_route(self, row: Mapping[str, Any], segments: Iterable[SegmentOutput]) -> None:
+        row = dict(row)
+        self.busy_cpu_s += float(row.pop("eval_cpu_s", 0.0))
+        row.update(run_id=self.run_id, scheme=self.cfg.algo, scenario=self.cfg.scenario.name,
+                   fleet_size=self.cfg.fleet.size, seed=self.cfg.seed, wall_time_s=time.time() - self.t0)
+        key = (row["vehicle"], row["route_idx"])
+        self.metrics.rows = [r for r in self.metrics.rows if (r["vehicle"], r["route_idx"]) != key]
+        self.metrics.append([row])
+        self.tb.vehicle_route(row)
+        v = int(row["vehicle"])
+        timing_rows = []
+        for seg in segments:
+            self.busy_cpu_s += seg.sim_cpu_s + seg.learn_cpu_s
+            self.bytes_moved += seg.bytes_sent
+            if not seg.learner:
+                continue
+            i = self._learner_index.get(v, 0)
+            self._learner_index[v] = i + 1
+            self.tb.scalars(f"vehicle_{v}/learner", seg.learner, i)
+            timing_rows.append(dict(
+                run_id=self.run_id, kind="learner_update", vehicle=v, index=i, n_agents=1,
+                t_total_s=seg.learner.get("update_time_s", _NAN), t_batch_sampling_s=_NAN,
+                t_advantage_weights_s=_NAN, t_loss_s=_NAN, t_backward_s=_NAN, t_optimizer_step_s=_NAN,
+                bytes_received=0, bytes_sent=seg.bytes_sent, wall_clock_s=time.time()))
+        if timing_rows:
+            self.timings.append(timing_rows)
+
+    def on_coordinator(self, diag: Mapping[str, Any] | None) -> None:
+        if not diag:
+            return
+        self.busy_cpu_s += float(diag.get("cpu_s", 0.0))
+        self.bytes_moved += int(diag.get("bytes_received", 0)) + int(diag.get("bytes_sent", 0)) * self.cfg.fleet.size
+        i = self._coord_index
+        self._coord_index += 1
+        self.tb.scalars("coordinator", {k: v for k, v in diag.items() if k != "kind"}, i)
+        self.timings.append([dict(
+            run_id=self.run_id, kind=diag["kind"], vehicle=-1, index=i, n_agents=int(diag.get("n_agents", 0)),
+            t_total_s=diag.get("t_total_s", _NAN), t_batch_sampling_s=diag.get("t_batch_sampling_s", _NAN),
+            t_advantage_weights_s=diag.get("t_advantage_weights_s", _NAN), t_loss_s=diag.get("t_loss_s", _NAN),
+            t_backward_s=diag.get("t_backward_s", _NAN), t_optimizer_step_s=diag.get("t_optimizer_step_s", _NAN),
+            bytes_received=int(diag.get("bytes_received", 0)), bytes_sent=int(diag.get("bytes_sent", 0)),
+            wall_clock_s=diag.get("wall_clock_s", time.time()))])
+
+    def finish(self, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        self.tb.close()
+        wall = time.time() - self.t0
+        last: dict[int, dict] = {}
+        for r in self.metrics.rows:
+            if r["vehicle"] not in last or r["route_idx"] > last[r["vehicle"]]["route_idx"]:
+                last[r["vehicle"]] = r
+        final = {}
+        for k in FLEET_METRICS + ("collisions",):
+            vals = np.array([float(r[k]) for r in last.values()]) if last else np.array([_NAN])
+            final[k] = {"mean": float(np.mean(vals)), "min": float(np.min(vals)), "max": float(np.max(vals))}
+        summary = {
+            "run_id": self.run_id, "scheme": self.cfg.algo, "scenario": self.cfg.scenario.name,
+            "fleet_size": self.cfg.fleet.size, "seed": self.cfg.seed, "num_routes": self.cfg.fleet.num_routes,
+            "wall_time_s": wall, "final": final, "rows": len(self.metrics.rows),
+            "busy_cpu_s": self.busy_cpu_s, "bytes_moved": self.bytes_moved,
+        }
+        summary.update(extra or {})
+        tmp = self.run_dir / ".summary.json.tmp"
+        tmp.write_text(json.dumps(summary, indent=2, sort_keys=True))
+        os.replace(tmp, self.run_dir / "summary.json")
+        return summary
+
+
+def summary_table(summary: Mapping[str, Any]) -> str:
+    """The end-of-run table printed to the terminal."""
+    lines = [f"fleet_ray run {summary['run_id']}: scheme={summary['scheme']} scenario={summary['scenario']} "
+             f"N={summary['fleet_size']} routes={summary['num_routes']} wall={summary['wall_time_s']:.1f}s",
+             f"{'metric (last evaluation)':<26}{'mean':>12}{'min':>12}{'max':>12}"]
+    for k, v in summary["final"].items():
+        lines.append(f"{k:<26}{v['mean']:>12.4f}{v['min']:>12.4f}{v['max']:>12.4f}")
+    return "\n".join(lines)

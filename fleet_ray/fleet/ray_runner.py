@@ -1,0 +1,180 @@
+"""The Ray runner: the only place Vehicle and Coordinator become actors.
+
+Exchange is asynchronous (DESIGN.md "Distribution"): vehicles push what their scheme shares
+after each update (fire-and-forget), the coordinator distils with whatever has arrived and
+publishes each group-policy version once with `ray.put`; vehicles fetch the newest version's
+reference and pull the weights only when the version changed. Vehicle actors restart after a
+crash (`max_restarts`) and reload their last checkpoint; the driver re-submits the route.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+from pathlib import Path
+from typing import Any, Callable
+
+import ray
+import torch
+from ray.exceptions import RayActorError
+
+from fleet_ray.config import RayConfig, RunConfig
+from fleet_ray.core import GroupPolicy
+from fleet_ray.fleet.checkpoint import CheckpointDir
+from fleet_ray.fleet.coordinator import Coordinator
+from fleet_ray.fleet.vehicle import SegmentOutput, Vehicle
+
+log = logging.getLogger(__name__)
+
+
+def init_ray(rc: RayConfig) -> bool:
+    """Start (local) or join (cluster) a Ray runtime; True when this call started it."""
+    if ray.is_initialized():
+        return False
+    if rc.mode == "cluster":
+        ray.init(address=rc.address, log_to_driver=True)
+    else:  # embedded, loopback only; token authentication stays on (Ray's default)
+        ray.init(include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=True,
+                 configure_logging=True, logging_level=logging.WARNING)
+    return True
+
+
+class _RayExchange:
+    """A vehicle's view of the coordinator actor; pulls a version's weights once."""
+
+    def __init__(self, coordinator: Any):
+        self.coordinator = coordinator
+        self._cached: GroupPolicy | None = None
+        self._pending: list = []
+
+    def latest(self) -> GroupPolicy | None:
+        if self.coordinator is None:
+            return None
+        version, ref = ray.get(self.coordinator.latest_ref.remote())
+        if self._cached is None or version > self._cached.version:
+            self._cached = ray.get(ref[0])
+        return self._cached
+
+    def latest_version(self) -> int:
+        return -1 if self.coordinator is None else ray.get(self.coordinator.latest_version.remote())
+
+    def submit(self, out: SegmentOutput) -> None:
+        if self.coordinator is None or (out.contribution is None and out.experience is None):
+            return
+        ray.wait(self._pending)  # at most one message in flight per vehicle
+        self._pending = [self.coordinator.submit.remote(out)]
+
+
+class VehicleWorker:
+    """Actor body: a Vehicle with its own torch thread count and a coordinator handle."""
+
+    def __init__(self, vehicle_id: int, cfg: RunConfig, init_policy: dict, checkpoint_dir: str, coordinator: Any):
+        torch.set_num_threads(cfg.agent.torch_threads)
+        self.vehicle = Vehicle(vehicle_id, cfg, init_policy, checkpoint_dir)
+        self.exchange = _RayExchange(coordinator)
+        # Which process holds this vehicle now (operators, and the crash-recovery test, read it).
+        pid_file = Path(checkpoint_dir) / "actor.pid"
+        pid_file.parent.mkdir(parents=True, exist_ok=True)
+        pid_file.with_suffix(".tmp").write_text(str(self.vehicle.pid()))
+        pid_file.with_suffix(".tmp").replace(pid_file)
+
+    def routes_done(self) -> int:
+        return self.vehicle.routes_done
+
+    def pid(self) -> int:
+        return self.vehicle.pid()
+
+    def run_route(self) -> tuple[dict, list[SegmentOutput]]:
+        row, outs = self.vehicle.run_route(self.exchange)
+        for o in outs:  # the payloads already went to the coordinator
+            o.contribution, o.experience = None, None
+        return row, outs
+
+
+class CoordinatorWorker:
+    """Actor body: a Coordinator that publishes each version once and checkpoints itself."""
+
+    def __init__(self, cfg: RunConfig, init_policy: dict, obs_space, action_space, checkpoint_dir: str):
+        torch.set_num_threads(cfg.sharing.torch_threads)
+        self.coordinator = Coordinator(cfg, init_policy, obs_space, action_space)
+        self.ckpt = CheckpointDir(Path(checkpoint_dir))
+        found = self.ckpt.load_latest()
+        if found is not None:
+            self.coordinator.load_state_dict(found[1])
+        self._new = threading.Condition()
+        self._publish()
+
+    def _publish(self) -> None:
+        policy = self.coordinator.latest()
+        self._ref = (policy.version, [ray.put(policy)])  # one object for the whole fleet
+
+    def submit(self, out: SegmentOutput) -> None:
+        self.coordinator.submit(out)
+        with self._new:
+            self._new.notify_all()
+
+    def latest_ref(self) -> tuple[int, list]:
+        return self._ref
+
+    def latest_version(self) -> int:
+        return self._ref[0]
+
+    def update(self, wait_s: float) -> dict | None:
+        """Wait up to wait_s for something new, then one update with what has arrived."""
+        with self._new:
+            self._new.wait_for(self.coordinator.has_new, timeout=wait_s)
+        diag = self.coordinator.update()
+        if diag is not None:
+            self._publish()
+            self.ckpt.save(self.coordinator.updates, self.coordinator.state_dict())
+        return diag
+
+
+def run_ray(cfg: RunConfig, run_dir: Path, init_policy: dict, spaces: tuple, routes_done: dict[int, int],
+            on_route: Callable, on_coordinator: Callable, progress: Callable[[], None] | None = None) -> int:
+    """Drive the fleet on Ray until every vehicle has done cfg.fleet.num_routes; returns restarts."""
+    rc = cfg.ray
+    started = init_ray(rc)
+    try:
+        coordinator = None
+        if cfg.algo != "individual":
+            coordinator = ray.remote(num_cpus=rc.num_cpus_coordinator, num_gpus=rc.num_gpus_coordinator,
+                                     max_concurrency=8)(CoordinatorWorker).remote(
+                cfg, init_policy, spaces[0], spaces[1], str(run_dir / "checkpoints" / "coordinator"))
+        actor_cls = ray.remote(num_cpus=rc.num_cpus_per_vehicle, num_gpus=rc.num_gpus_per_vehicle,
+                               max_restarts=rc.max_restarts, max_task_retries=0)(VehicleWorker)
+        policy_ref = ray.put(init_policy)
+        actors = {i: actor_cls.remote(i, cfg, policy_ref, str(run_dir / "checkpoints" / f"vehicle_{i}"), coordinator)
+                  for i in range(cfg.fleet.size)}
+        pending = {actors[i].run_route.remote(): i for i in actors if routes_done.get(i, 0) < cfg.fleet.num_routes}
+        update_ref = coordinator.update.remote(1.0) if coordinator is not None else None
+        restarts = 0
+        while pending:
+            ready, _ = ray.wait(list(pending) + ([update_ref] if update_ref is not None else []),
+                                num_returns=1, timeout=10.0)
+            for ref in ready:
+                if update_ref is not None and ref == update_ref:
+                    on_coordinator(ray.get(ref))
+                    update_ref = coordinator.update.remote(1.0)
+                    continue
+                vid = pending.pop(ref)
+                try:
+                    row, outs = ray.get(ref)
+                except RayActorError as err:
+                    restarts += 1
+                    if restarts > rc.max_restarts * cfg.fleet.size:
+                        raise
+                    log.warning("vehicle %d actor died (%s); Ray restarts it from its checkpoint", vid,
+                                type(err).__name__)
+                    pending[actors[vid].run_route.remote()] = vid
+                    continue
+                on_route(row, outs)
+                if progress:
+                    progress()
+                if row["route_idx"] + 1 < cfg.fleet.num_routes:
+                    pending[actors[vid].run_route.remote()] = vid
+        if update_ref is not None:
+            on_coordinator(ray.get(update_ref))
+        return restarts
+    finally:
+        if started:
+            ray.shutdown()

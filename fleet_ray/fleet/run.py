@@ -1,0 +1,93 @@
+"""`run(cfg, run_dir)`: one fleet run from a typed RunConfig to a finished run folder."""
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from fleet_ray.agents.bc import clone_oem_policy
+from fleet_ray.config import RunConfig
+from fleet_ray.env import PowertrainEnv
+from fleet_ray.fleet.checkpoint import CheckpointDir
+from fleet_ray.fleet.coordinator import Coordinator
+from fleet_ray.fleet.outputs import RunOutputs, summary_table
+from fleet_ray.fleet.serial import run_serial
+from fleet_ray.fleet.vehicle import Vehicle
+from fleet_ray.routes import build_scenario
+from fleet_ray.validation import ConfigError
+
+log = logging.getLogger(__name__)
+
+
+def _routes_done(run_dir: Path, fleet_size: int) -> dict[int, int]:
+    """Routes each vehicle's newest readable checkpoint holds (its file index)."""
+    done = {}
+    for i in range(fleet_size):
+        found = CheckpointDir(run_dir / "checkpoints" / f"vehicle_{i}").load_latest()
+        done[i] = found[0] if found else 0
+    return done
+
+
+def initial_policy(cfg: RunConfig) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """The identical sub-optimal starting policy: the OEM controller, cloned (paper Sec. 4.2)."""
+    cache = cfg.bc_cache_dir or os.path.join(os.path.expanduser("~"), ".cache", "fleet_ray")
+    return clone_oem_policy(cfg.env, cfg.agent, seed=cfg.seed, cache_dir=cache, num_steps=cfg.bc_steps,
+                            epochs=cfg.bc_epochs)
+
+
+def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
+    """Train the fleet per cfg (serial, local Ray or cluster); write the run folder; return the summary."""
+    run_dir = Path(run_dir)
+    ckpt_root = run_dir / "checkpoints"
+    has_ckpt = ckpt_root.exists() and any(ckpt_root.rglob("ckpt_*.pt"))
+    if has_ckpt and not cfg.resume:
+        raise ConfigError(f"run_dir={str(run_dir)!r}: expected a fresh folder; it holds checkpoints of an earlier "
+                          "run (pass resume=true to continue it)")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.ray.mode == "serial" or cfg.ray.mode == "local":
+        torch.set_num_threads(cfg.agent.torch_threads)
+    init, bc_report = initial_policy(cfg)
+    scenario = build_scenario(cfg.scenario, cfg.fleet.size)
+    probe = PowertrainEnv(scenario.eval_route, cfg.env, randomize=False)
+    spaces = (probe.observation_space, probe.action_space)
+
+    outputs = RunOutputs(cfg, run_dir)
+    done = _routes_done(run_dir, cfg.fleet.size)
+    outputs.keep_routes(done)
+    total = cfg.fleet.size * cfg.fleet.num_routes
+    bar = tqdm(total=total, initial=sum(min(d, cfg.fleet.num_routes) for d in done.values()), unit="route",
+               desc=f"{cfg.algo} N={cfg.fleet.size}", disable=quiet, dynamic_ncols=True)
+    restarts = 0
+
+    def on_route(row, segments):
+        outputs.on_route(row, segments)
+        bar.update(1)
+        bar.set_postfix(reward=f"{row['reward_per_step']:.3f}", mpg=f"{row['mpg']:.2f}")
+
+    try:
+        if cfg.ray.mode == "serial":
+            vehicles = [Vehicle(i, cfg, init, ckpt_root / f"vehicle_{i}") for i in range(cfg.fleet.size)]
+            coordinator = None
+            coord_ckpt = CheckpointDir(ckpt_root / "coordinator")
+            if cfg.algo != "individual":
+                coordinator = Coordinator(cfg, init, *spaces)
+                found = coord_ckpt.load_latest()
+                if found is not None:
+                    coordinator.load_state_dict(found[1])
+            run_serial(vehicles, coordinator, cfg.fleet.num_routes, on_route, outputs.on_coordinator,
+                       lambda c: coord_ckpt.save(c.updates, c.state_dict()))
+        else:
+            from fleet_ray.fleet.ray_runner import run_ray  # Ray stays at the edge
+
+            restarts = run_ray(cfg, run_dir, init, spaces, done, on_route, outputs.on_coordinator)
+    finally:
+        bar.close()
+    summary = outputs.finish({"actor_restarts": restarts, "bc": {k: v for k, v in bc_report.items()
+                                                                   if isinstance(v, (int, float, str))}})
+    if not quiet:
+        print(summary_table(summary))
+    return summary

@@ -1,0 +1,235 @@
+"""A vehicle: its environment, its MPO learner, its training routes (paper Sec. 3.3, left column).
+
+A plain class. The serial runner calls its methods in lockstep; the Ray runner wraps it in
+`ray.remote` (fleet_ray/fleet/ray_runner.py) and calls `run_route`.
+
+One training route (a work shift) is cut into segments of `fleet.update_interval_s` simulated
+seconds; after each segment the vehicle runs one learner update (schemes that learn locally)
+and hands the coordinator what its scheme shares.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from fleet_ray.agents import MPOLearner
+from fleet_ray.agents.networks import ActionSpec
+from fleet_ray.config import RunConfig
+from fleet_ray.core import AgentContribution, GroupPolicy, state_dict_nbytes
+from fleet_ray.env import PowertrainEnv, evaluate
+from fleet_ray.fleet.checkpoint import CheckpointDir
+from fleet_ray.routes import build_scenario
+
+LEARNS_LOCALLY = {"individual": True, "shared": True, "impala": False, "modified_impala": True}
+SENDS_EXPERIENCE = {"individual": False, "shared": False, "impala": True, "modified_impala": True}
+
+
+def vehicle_seed(seed: int, vehicle_id: int) -> int:
+    return int(np.random.SeedSequence([seed, vehicle_id]).generate_state(1)[0])
+
+
+@dataclass
+class SegmentOutput:
+    """What one segment produced; `contribution` / `experience` go to the coordinator."""
+
+    vehicle_id: int
+    steps: int
+    route_done: bool
+    contribution: AgentContribution | None = None
+    experience: dict[str, np.ndarray] | None = None
+    learner: dict[str, float] = field(default_factory=dict)
+    sim_cpu_s: float = 0.0
+    learn_cpu_s: float = 0.0
+    bytes_sent: int = 0
+
+
+class Exchange(Protocol):
+    """How a vehicle reaches the coordinator (in process, or a Ray actor handle)."""
+
+    def latest(self) -> GroupPolicy | None: ...
+
+    def latest_version(self) -> int: ...
+
+    def submit(self, out: SegmentOutput) -> None: ...
+
+
+class Vehicle:
+    def __init__(self, vehicle_id: int, cfg: RunConfig, init_policy: dict[str, torch.Tensor],
+                 checkpoint_dir: str | Path | None = None):
+        self.id = vehicle_id
+        self.cfg = cfg
+        self.scheme = cfg.algo
+        self.scenario = build_scenario(cfg.scenario, cfg.fleet.size)
+        probe = PowertrainEnv(self.scenario.eval_route, cfg.env, randomize=False)
+        self.spec = ActionSpec.from_space(probe.action_space)
+        self.learner = MPOLearner(probe.observation_space, probe.action_space, cfg.agent,
+                                  seed=vehicle_seed(cfg.seed, vehicle_id))
+        self.learner.load_policy_weights(init_policy)
+        self.rng = np.random.default_rng(vehicle_seed(cfg.seed, vehicle_id))
+        self.routes_done = 0
+        self.sim_time_s = 0.0
+        self.group: GroupPolicy | None = None
+        self.updates = 0
+        self.collisions = 0
+        self._ckpt = CheckpointDir(Path(checkpoint_dir)) if checkpoint_dir else None
+        self._env: PowertrainEnv | None = None
+        self.restored_from: int | None = self.restore()
+
+    # ----- one training route -------------------------------------------------------------
+    def start_route(self, central: GroupPolicy | None = None) -> str:
+        """Draw the next work shift; IMPALA schemes reset their policy to the central one."""
+        if central is not None and self.scheme in ("impala", "modified_impala"):
+            self.learner.load_policy_weights(central.weights)
+            self.group = central
+        route = self.scenario.sample_training_route(self.id, self.rng)
+        self._env = PowertrainEnv(route, self.cfg.env, randomize=True)
+        self._obs, _ = self._env.reset(seed=int(self.rng.integers(2**31 - 1)))
+        self._steps_left = int(math.ceil(len(route.speed_mps) / self.cfg.env.dt)) - 1
+        self._route_name = route.name
+        return route.name
+
+    def run_segment(self, group: GroupPolicy | None = None) -> SegmentOutput:
+        """Drive update_interval_s simulated seconds, then learn and share (paper Alg. 1 left)."""
+        if group is not None and self.scheme == "shared" and group.version > self.group_version:
+            self.group = group
+        env, learner, cfg = self._env, self.learner, self.cfg
+        n = min(self._steps_left, int(round(cfg.fleet.update_interval_s / cfg.env.dt)))
+        record = SENDS_EXPERIENCE[self.scheme]
+        buf: dict[str, list] = {k: [] for k in ("obs", "a_cont", "a_disc", "reward", "next_obs",
+                                                "terminated", "truncated", "logp")} if record else {}
+        obs = self._obs
+        c0 = time.process_time()
+        for _ in range(n):
+            action, logp = learner.act(obs)
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            truncated = truncated or (self._steps_left == 1)
+            learner.observe(obs, action, reward, next_obs, terminated, truncated, logp)
+            if record:
+                a_cont, a_disc = self.spec.from_env(action)
+                for k, v in (("obs", obs), ("a_cont", a_cont), ("a_disc", a_disc), ("reward", reward),
+                             ("next_obs", next_obs), ("terminated", terminated), ("truncated", truncated),
+                             ("logp", logp)):
+                    buf[k].append(v)
+            self._steps_left -= 1
+            if terminated or truncated:
+                self.collisions += int(bool(info.get("collision", False)))
+                if self._steps_left <= 0:
+                    break
+                obs, _ = env.reset(seed=int(self.rng.integers(2**31 - 1)))  # collision: restart the shift
+            else:
+                obs = next_obs
+        self._obs = obs
+        self.sim_time_s += n * cfg.env.dt
+        out = SegmentOutput(self.id, n, self._steps_left <= 0, sim_cpu_s=time.process_time() - c0)
+        if record:
+            out.experience = {k: np.asarray(v, dtype=np.float32 if k not in ("a_disc",) else np.int64)
+                              for k, v in buf.items()}
+            out.bytes_sent += int(sum(a.nbytes for a in out.experience.values()))
+        if LEARNS_LOCALLY[self.scheme]:
+            c1 = time.process_time()
+            group_policy = self.group if self.scheme == "shared" else None
+            out.learner = dict(learner.update(group_policy=group_policy))
+            out.learn_cpu_s = time.process_time() - c1
+            self.updates += 1
+        if self.scheme == "shared":
+            out.contribution = AgentContribution(
+                vehicle_id=self.id, policy=learner.policy_weights(), critic=learner.critic_weights(),
+                states=learner.sample_states(cfg.sharing.states_per_agent),
+                group_version_used=self.group_version)
+            out.bytes_sent += (state_dict_nbytes(out.contribution.policy) + state_dict_nbytes(out.contribution.critic)
+                               + int(out.contribution.states.nbytes))
+        return out
+
+    def finish_route(self, central: GroupPolicy | None = None, latest_version: int = -1) -> dict[str, Any]:
+        """Evaluate greedily on the deterministic evaluation route; checkpoint; one metrics row."""
+        if central is not None and self.scheme == "impala":
+            self.learner.load_policy_weights(central.weights)  # IMPALA acts with the central policy
+            self.group = central
+        c0 = time.process_time()
+        row = dict(evaluate(lambda o: self.learner.act(o, greedy=True)[0], self.scenario.eval_route, self.cfg.env))
+        used = self.group_version
+        row.update(eval_cpu_s=time.process_time() - c0, vehicle=self.id, route_idx=self.routes_done, route_name=self._route_name,
+                   sim_time_s=self.sim_time_s, group_version=used,
+                   policy_lag=max(0, latest_version - used) if used >= 0 else 0)
+        self.routes_done += 1
+        self._env = None
+        if self._ckpt is not None and self.routes_done % self.cfg.fleet.checkpoint_every == 0:
+            self._ckpt.save(self.routes_done, self.state_dict())
+        return row
+
+    def run_route(self, exchange: Exchange) -> tuple[dict[str, Any], list[SegmentOutput]]:
+        """A whole route against an exchange (used by the Ray actor; asynchronous sharing)."""
+        central = exchange.latest() if self.scheme in ("impala", "modified_impala") else None
+        self.start_route(central)
+        outs = []
+        while True:
+            group = exchange.latest() if self.scheme == "shared" else None
+            out = self.run_segment(group)
+            exchange.submit(out)
+            outs.append(out)
+            if out.route_done:
+                break
+        central = exchange.latest() if self.scheme == "impala" else None
+        return self.finish_route(central, exchange.latest_version()), outs
+
+    # ----- state ----------------------------------------------------------------------------
+    @property
+    def group_version(self) -> int:
+        return self.group.version if self.group is not None else -1
+
+    def state_dict(self) -> dict[str, Any]:
+        state = {
+            "learner": self.learner.state_dict(), "routes_done": self.routes_done,
+            "sim_time_s": self.sim_time_s, "updates": self.updates, "collisions": self.collisions,
+            "rng": _rng_state(self.rng),
+            "group": None if self.group is None else {"version": self.group.version, "weights": self.group.weights},
+        }
+        if hasattr(self.learner, "buffer") and hasattr(self.learner.buffer, "state_dict"):
+            state["buffer"] = self.learner.buffer.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.learner.load_state_dict(state["learner"])
+        if "buffer" in state:
+            self.learner.buffer.load_state_dict(state["buffer"])
+        self.routes_done = int(state["routes_done"])
+        self.sim_time_s = float(state["sim_time_s"])
+        self.updates = int(state["updates"])
+        self.collisions = int(state["collisions"])
+        self.rng = np.random.default_rng()
+        self.rng.bit_generator.state = _rng_from_state(state["rng"])
+        g = state["group"]
+        self.group = None if g is None else GroupPolicy(int(g["version"]), dict(g["weights"]))
+
+    def restore(self) -> int | None:
+        """Load the newest readable checkpoint, if any; returns the routes it had done."""
+        if self._ckpt is None:
+            return None
+        found = self._ckpt.load_latest()
+        if found is None:
+            return None
+        self.load_state_dict(found[1])
+        return self.routes_done
+
+    def pid(self) -> int:
+        import os
+
+        return os.getpid()
+
+
+def _rng_state(rng: np.random.Generator) -> dict[str, Any]:
+    """The generator's state as strings/ints only (loadable with weights_only=True)."""
+    s = rng.bit_generator.state
+    return {"bit_generator": s["bit_generator"], "state": str(s["state"]["state"]), "inc": str(s["state"]["inc"]),
+            "has_uint32": int(s["has_uint32"]), "uinteger": int(s["uinteger"])}
+
+
+def _rng_from_state(d: dict[str, Any]) -> dict[str, Any]:
+    return {"bit_generator": d["bit_generator"], "state": {"state": int(d["state"]), "inc": int(d["inc"])},
+            "has_uint32": int(d["has_uint32"]), "uinteger": int(d["uinteger"])}

@@ -1,0 +1,110 @@
+"""Run outputs: Parquet tables (rewritten atomically) and TensorBoard scalars.
+
+Schemas are documented in docs/outputs.md. Writers live in the driver process only.
+"""
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+METRIC_COLUMNS: dict[str, pa.DataType] = {
+    "run_id": pa.string(), "scheme": pa.string(), "scenario": pa.string(), "fleet_size": pa.int64(),
+    "seed": pa.int64(), "vehicle": pa.int64(), "route_idx": pa.int64(), "route_name": pa.string(),
+    "sim_time_s": pa.float64(), "reward_per_step": pa.float64(), "mpg": pa.float64(),
+    "accel_rmse": pa.float64(), "shifts_per_km": pa.float64(), "collisions": pa.int64(),
+    "fuel_g": pa.float64(), "distance_km": pa.float64(), "group_version": pa.int64(),
+    "policy_lag": pa.int64(), "wall_time_s": pa.float64(),
+}
+TIMING_COLUMNS: dict[str, pa.DataType] = {
+    "run_id": pa.string(), "kind": pa.string(), "vehicle": pa.int64(), "index": pa.int64(),
+    "n_agents": pa.int64(), "t_total_s": pa.float64(), "t_batch_sampling_s": pa.float64(),
+    "t_advantage_weights_s": pa.float64(), "t_loss_s": pa.float64(), "t_backward_s": pa.float64(),
+    "t_optimizer_step_s": pa.float64(), "bytes_received": pa.int64(), "bytes_sent": pa.int64(),
+    "wall_clock_s": pa.float64(),
+}
+FLEET_METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
+
+
+class ParquetTable:
+    """Rows kept in memory and rewritten to `path` atomically after each append."""
+
+    def __init__(self, path: Path, columns: Mapping[str, pa.DataType], rows: Iterable[dict] = ()):
+        self.path = Path(path)
+        self.schema = pa.schema(list(columns.items()))
+        self.rows: list[dict[str, Any]] = [self._coerce(r) for r in rows]
+
+    def _coerce(self, row: Mapping[str, Any]) -> dict[str, Any]:
+        missing = [c for c in self.schema.names if c not in row]
+        if missing:
+            raise KeyError(f"row for {self.path.name} lacks columns {missing}")
+        out = {}
+        for field in self.schema:
+            v = row[field.name]
+            if pa.types.is_floating(field.type):
+                out[field.name] = float("nan") if v is None else float(v)
+            elif pa.types.is_integer(field.type):
+                out[field.name] = int(v)
+            else:
+                out[field.name] = str(v)
+        return out
+
+    def append(self, rows: Iterable[Mapping[str, Any]], flush: bool = True) -> None:
+        self.rows.extend(self._coerce(r) for r in rows)
+        if flush:
+            self.flush()
+
+    def flush(self) -> None:
+        table = pa.Table.from_pylist(self.rows, schema=self.schema)
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        pq.write_table(table, tmp)
+        os.replace(tmp, self.path)
+
+    @staticmethod
+    def read_rows(path: Path) -> list[dict[str, Any]]:
+        return pq.read_table(path).to_pylist() if Path(path).exists() else []
+
+
+class TensorBoardLogger:
+    """Per-vehicle scalars and fleet mean/min/max once every vehicle has reported a route."""
+
+    def __init__(self, log_dir: Path, fleet_size: int):
+        from torch.utils.tensorboard import SummaryWriter  # heavy import, driver only
+
+        self.writer = SummaryWriter(log_dir=str(log_dir))
+        self.fleet_size = fleet_size
+        self._by_route: dict[int, dict[int, Mapping[str, float]]] = {}
+
+    def vehicle_route(self, row: Mapping[str, Any]) -> None:
+        v, r = int(row["vehicle"]), int(row["route_idx"])
+        for k in FLEET_METRICS + ("collisions", "policy_lag", "group_version"):
+            self.scalar(f"vehicle_{v}/{k}", row[k], r)
+        done = self._by_route.setdefault(r, {})
+        done[v] = row
+        if len(done) == self.fleet_size:
+            for k in FLEET_METRICS:
+                vals = [float(x[k]) for x in done.values()]
+                self.scalar(f"fleet/{k}_mean", sum(vals) / len(vals), r)
+                self.scalar(f"fleet/{k}_min", min(vals), r)
+                self.scalar(f"fleet/{k}_max", max(vals), r)
+            del self._by_route[r]
+
+    def scalars(self, prefix: str, values: Mapping[str, Any], step: int) -> None:
+        for k, v in values.items():
+            self.scalar(f"{prefix}/{k}", v, step)
+
+    def scalar(self, tag: str, value: Any, step: int) -> None:
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            return
+        if math.isfinite(x):
+            self.writer.add_scalar(tag, x, step)
+
+    def close(self) -> None:
+        self.writer.flush()
+        self.writer.close()
