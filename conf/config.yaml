@@ -1,0 +1,35 @@
+# fleet_ray's primary config. The schema is fleet_ray.config.RunConfig, registered in Hydra's
+# ConfigStore as `run_schema` (fleet_ray/train.py): every key and type below is checked against
+# it at start-up, so a misspelt key or a wrong type fails before anything runs.
+#
+# Without a preset this is a short shared-learning fleet run on embedded local Ray.
+# Scales: preset=smoke (CI, about a minute), preset=quick (a scenario in well under an hour on
+# 2 cores), preset=paper (Appendix B hyperparameters; for a cluster / GPUs).
+defaults:
+  - run_schema
+  - scenario: s2_suburban
+  - algo: shared
+  - agent: mpo
+  - sharing: distill
+  - fleet: default
+  - ray: local
+  - _self_
+  - preset: null
+  # Scale x scenario specifics (e.g. the paper's fleet size and number of routes per scenario);
+  # absent combinations are skipped.
+  - optional preset_scenario: ${preset}_${scenario}
+
+seed: 0
+resume: false
+bc_cache_dir: ""  # "" = ~/.cache/fleet_ray
+bc_steps: 5000  # OEM-controller steps behind the behaviour-cloned starting policy
+bc_epochs: 10
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: outputs/${now:%Y-%m-%d_%H-%M-%S}_${scenario.name}_${algo}_n${fleet.size}_s${seed}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}_${scenario.name}
+    subdir: ${hydra.job.num}_${algo}_n${fleet.size}_s${seed}

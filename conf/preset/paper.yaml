@@ -1,0 +1,39 @@
+# @package _global_
+# The paper's settings (Section 4.2, Appendix B): 3x256 networks, 20 batches of 3072,
+# M = 30, 300 regression iterations, 10,000 s routes with updates every 2,500 s, 100 routes.
+# Fleet size / routes per scenario: conf/preset_scenario/paper_*.yaml. Meant for a cluster or
+# GPUs (agent.device=cuda sharing.device=cuda ray.num_gpus_per_vehicle=...).
+scenario:
+  route_length_s: 10000.0
+  n_synth_routes: 50
+agent:
+  hidden_sizes: [256, 256, 256]
+  actor_lr: 1.0e-4
+  critic_lr: 5.0e-4
+  gamma: 0.99
+  retrace_lambda: 1.0
+  retrace_steps: 6
+  batch_size: 3072
+  num_batches: 20
+  num_action_samples: 30
+  epsilon_mean: 0.1
+  epsilon_stddev: 0.001
+  epsilon_discrete: 0.1
+  tau_critic: 0.01
+  tau_actor: 0.95
+  group_kl_discrete: 0.6
+  group_kl_continuous: 0.8
+  replay_capacity: 300000
+sharing:
+  beta: 0.8
+  regression_iterations: 300
+  group_lr: 5.0e-4
+  states_per_agent: 3072
+  num_action_samples: 30
+  minibatch_size: 3072
+fleet:
+  size: 5
+  num_routes: 100
+  update_interval_s: 2500.0
+bc_steps: 20000
+bc_epochs: 20

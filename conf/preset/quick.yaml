@@ -1,0 +1,25 @@
+# @package _global_
+# A scenario in well under an hour on a 2-core machine (target: Scenario II, 5 vehicles,
+# shared, under 30 minutes). Routes a quarter of the paper's, updates at the paper's
+# 4 per route, smaller networks and batches.
+scenario:
+  route_length_s: 2500.0
+  n_synth_routes: 20
+agent:
+  hidden_sizes: [128, 128, 128]
+  batch_size: 512
+  num_batches: 5
+  num_action_samples: 10
+  replay_capacity: 300000
+  min_replay_size: 512
+sharing:
+  regression_iterations: 100
+  states_per_agent: 1024
+  num_action_samples: 10
+  minibatch_size: 1024
+fleet:
+  size: 5
+  num_routes: 20
+  update_interval_s: 625.0
+bc_steps: 10000
+bc_epochs: 20

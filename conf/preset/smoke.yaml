@@ -1,0 +1,24 @@
+# @package _global_
+# CI scale: seconds to about a minute per scenario on 2 cores. Tiny networks and batches,
+# 2 vehicles x 2 short routes; exercises every code path, learns nothing meaningful.
+scenario:
+  route_length_s: 300.0
+  n_synth_routes: 4
+agent:
+  hidden_sizes: [32, 32]
+  batch_size: 64
+  num_batches: 2
+  num_action_samples: 4
+  replay_capacity: 20000
+  min_replay_size: 64
+sharing:
+  regression_iterations: 10
+  states_per_agent: 64
+  num_action_samples: 4
+  minibatch_size: 64
+fleet:
+  size: 2
+  num_routes: 2
+  update_interval_s: 150.0
+bc_steps: 1000
+bc_epochs: 3

@@ -1,0 +1,3 @@
+# No Ray: the serial runner drives the same Vehicle/Coordinator objects in one process.
+mode: serial
+address: ""

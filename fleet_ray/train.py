@@ -1,0 +1,72 @@
+"""The entry point: `fleet-ray-train [overrides]` / `python -m fleet_ray.train [overrides]`.
+
+Hydra composes `conf/config.yaml` against the typed schema `RunConfig` (registered in the
+ConfigStore, so a misspelt key or a wrong type fails at start-up naming the key); the
+DictConfig becomes a RunConfig here, at the top, and only typed objects go further down.
+The run folder is Hydra's output folder (one per job under multirun).
+
+    fleet-ray-train                                   # short shared-learning run, local Ray
+    fleet-ray-train preset=smoke scenario=s3_adaptation
+    fleet-ray-train -m fleet.size=1,2,5,10 algo=individual,shared seed=0,1,2
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+from pathlib import Path
+from typing import Any
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from fleet_ray.config import RunConfig
+from fleet_ray.validation import ConfigError
+
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+SCHEMA_NAME = "run_schema"
+
+ConfigStore.instance().store(name=SCHEMA_NAME, node=RunConfig)
+
+
+def to_run_config(cfg: DictConfig) -> RunConfig:
+    """The composed DictConfig as typed dataclasses; their __post_init__ validate every value."""
+    try:
+        run_cfg = OmegaConf.to_object(cfg)
+    except ConfigError:
+        raise
+    except Exception as exc:  # OmegaConf wraps errors raised while building the dataclasses
+        cause = exc.__cause__ or exc.__context__
+        if isinstance(cause, ConfigError):
+            raise cause from None
+        raise
+    if not isinstance(run_cfg, RunConfig):
+        raise ConfigError(f"config={type(run_cfg).__name__}: expected a RunConfig (is `{SCHEMA_NAME}` in the "
+                          "defaults list?)")
+    return run_cfg
+
+
+def _fleet_run() -> Any:
+    """fleet_ray.fleet.run.run, looked up at call time (tests patch it)."""
+    return importlib.import_module("fleet_ray.fleet.run").run
+
+
+@hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    """Train one fleet per Hydra job; returns (and the fleet writes) the run's summary."""
+    try:
+        run_cfg = to_run_config(cfg)
+    except ConfigError as exc:
+        print(f"fleet-ray-train: invalid configuration: {exc}", file=sys.stderr)
+        sys.exit(2)
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        return _fleet_run()(run_cfg, run_dir)
+    except ConfigError as exc:  # inputs the fleet rejects (e.g. a non-fresh run folder)
+        print(f"fleet-ray-train: {exc}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()
