@@ -18,14 +18,24 @@ class MPOConfig:
     batch_size: int = 3072  # transitions per batch (B)
     num_batches: int = 20  # batches per learner update (n)
     num_action_samples: int = 30  # M
-    epsilon: float = 0.1  # E-step KL bound (temperature dual)
+    xi_continuous: float = 7e-2  # xi_c: E-step KL bound of the torque part (temperature eta_c)
+    xi_discrete: float = 5e-2  # xi_d: E-step KL bound of the gear part (temperature eta_d)
     epsilon_mean: float = 0.1  # epsilon_mu
     epsilon_stddev: float = 0.001  # epsilon_sigma
     epsilon_discrete: float = 0.1  # epsilon_d
-    tau_critic: float = 0.01  # tau_c: target critic update rate
-    tau_actor: float = 0.95  # tau_a (meaning documented in docs/learner.md)
+    tau_critic: float = 0.01  # tau_c: target-critic Polyak rate per critic step
+    tau_actor: float = 0.95  # tau_a: target-policy retention per policy step, rate 1 - tau_a (docs/learner.md)
     group_kl_discrete: float = 0.6  # lambda_d, paper Eq. (agent)
     group_kl_continuous: float = 0.8  # lambda_c, paper Eq. (agent)
+    group_kl_tolerance_discrete: float = 0.05  # eps_g_d: free KL band of the gear part before lambda_d applies
+    group_kl_tolerance_continuous: float = 0.05  # eps_g_mu: free KL band of the torque part before lambda_c applies
+    init_temperature: float = 1.0  # eta_c, eta_d at start
+    init_alpha_mean: float = 1.0  # Lagrange multipliers at start (Acme defaults)
+    init_alpha_stddev: float = 10.0
+    init_alpha_discrete: float = 1.0
+    bc_std: float = 0.1  # behaviour cloning: std the cloned Gaussian is fitted to (keeps exploration)
+    bc_label_smoothing: float = 0.05  # behaviour cloning: gear labels smoothed (keeps exploration)
+    bc_lr: float = 1e-3
     replay_capacity: int = 300_000
     min_replay_size: int = 256
     grad_clip_norm: float = 40.0
@@ -35,8 +45,9 @@ class MPOConfig:
     def __post_init__(self) -> None:
         require(len(self.hidden_sizes) >= 1 and all(h > 0 for h in self.hidden_sizes),
                 "agent.hidden_sizes", list(self.hidden_sizes), "a non-empty list of positive widths")
-        for name in ("actor_lr", "critic_lr", "dual_lr", "epsilon", "epsilon_mean", "epsilon_stddev",
-                     "epsilon_discrete"):
+        for name in ("actor_lr", "critic_lr", "dual_lr", "xi_continuous", "xi_discrete", "epsilon_mean",
+                     "epsilon_stddev", "epsilon_discrete", "init_temperature", "init_alpha_mean",
+                     "init_alpha_stddev", "init_alpha_discrete", "bc_std", "bc_lr"):
             require_positive(f"agent.{name}", getattr(self, name))
         require_range("agent.gamma", self.gamma, 0.0, 1.0)
         require_range("agent.retrace_lambda", self.retrace_lambda, 0.0, 1.0)
@@ -47,5 +58,14 @@ class MPOConfig:
         require_range("agent.tau_actor", self.tau_actor, 0.0, 1.0)
         require(self.group_kl_discrete >= 0, "agent.group_kl_discrete", self.group_kl_discrete, ">= 0")
         require(self.group_kl_continuous >= 0, "agent.group_kl_continuous", self.group_kl_continuous, ">= 0")
+        require(self.group_kl_tolerance_discrete >= 0, "agent.group_kl_tolerance_discrete",
+                self.group_kl_tolerance_discrete, ">= 0")
+        require(self.group_kl_tolerance_continuous >= 0, "agent.group_kl_tolerance_continuous",
+                self.group_kl_tolerance_continuous, ">= 0")
+        require_range("agent.bc_label_smoothing", self.bc_label_smoothing, 0.0, 1.0)
+        require(self.min_replay_size >= self.retrace_steps, "agent.min_replay_size", self.min_replay_size,
+                f">= retrace_steps ({self.retrace_steps})")
+        require(self.batch_size >= self.retrace_steps, "agent.batch_size", self.batch_size,
+                f">= retrace_steps ({self.retrace_steps})")
         require(self.device == "cpu" or self.device.startswith("cuda"), "agent.device", self.device,
                 "'cpu' or 'cuda[:N]'")

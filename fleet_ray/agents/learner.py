@@ -1,0 +1,327 @@
+"""The hybrid MPO learner with a Retrace critic (paper Section 3.1, Appendix A).
+
+One update = n batches; each batch is a critic step then a policy step on the same sampled
+sequences (paper pseudocode, Section 3.3). Read `_learn_batch` top to bottom: it is the whole
+algorithm. Batch layout (docs/learner.md): B transitions = B/T sequences of T = 6 steps; the
+T + 1 distinct states of a sequence [s_0, s'_0, ..., s'_{T-1}] are evaluated once with M target-
+policy samples through the target critic, which gives both the Retrace values V(s'_t) and the
+E-step Q-values of the policy step.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import time
+from typing import Any, Mapping
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from fleet_ray.agents import mpo
+from fleet_ray.agents.config import MPOConfig
+from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet
+from fleet_ray.agents.replay import ReplayBuffer, _rng_state_in, _rng_state_out
+from fleet_ray.agents.retrace import retrace_targets
+from fleet_ray.core import GroupPolicy
+from fleet_ray.validation import ConfigError, require
+
+
+def resolve_device(name: str) -> torch.device:
+    """cfg.device as a torch device; a clear error when CUDA is asked for but absent."""
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"agent.device={name!r}: expected 'cpu' (CUDA is not available on this machine)")
+    return torch.device(name)
+
+
+def one_hot(a: torch.Tensor, k: int) -> torch.Tensor:
+    """One-hot float encoding; an empty last axis when the action has no discrete part."""
+    if k == 0:
+        return a.new_zeros(a.shape + (0,), dtype=torch.float32)
+    return F.one_hot(a, k).float()
+
+
+def policy_log_prob(mean: torch.Tensor, std: torch.Tensor, logits: torch.Tensor, a_cont: torch.Tensor,
+                    a_disc: torch.Tensor) -> torch.Tensor:
+    """log pi(a|s) = log pi^c(a^c|s) + log pi^d(a^d|s) (paper Section 3.1 factorisation)."""
+    logp = mpo.gaussian_log_prob(a_cont, mean, std).sum(-1)
+    if logits.shape[-1]:
+        logp = logp + F.log_softmax(logits, -1).gather(-1, a_disc.unsqueeze(-1)).squeeze(-1)
+    return logp
+
+
+def cpu_copy(state: Any) -> Any:
+    """Detached CPU copies of every tensor in a nested state (dicts, lists, tuples)."""
+    if isinstance(state, torch.Tensor):
+        return state.detach().to("cpu", copy=True)
+    if isinstance(state, Mapping):
+        return {k: cpu_copy(v) for k, v in state.items()}
+    if isinstance(state, (list, tuple)):
+        return [cpu_copy(v) for v in state]
+    return state
+
+
+class Duals(nn.Module):
+    """Free parameters of the positive dual variables: temperatures (eta_c, eta_d) and multipliers."""
+
+    def __init__(self, n_cont: int, cfg: MPOConfig):
+        super().__init__()
+        inv = mpo.inverse_positive
+        self.temperature = nn.Parameter(torch.full((2,), inv(cfg.init_temperature)))
+        self.alpha_mean = nn.Parameter(torch.full((n_cont,), inv(cfg.init_alpha_mean)))
+        self.alpha_std = nn.Parameter(torch.full((n_cont,), inv(cfg.init_alpha_stddev)))
+        self.alpha_discrete = nn.Parameter(torch.tensor(inv(cfg.init_alpha_discrete)))
+
+
+class MPOLearner:
+    """Hybrid MPO over Box, Discrete or Tuple(Box, Discrete) actions; implements core.Learner."""
+
+    def __init__(self, obs_space: gym.spaces.Box, action_space: gym.Space, cfg: MPOConfig, seed: int = 0):
+        require(isinstance(obs_space, gym.spaces.Box), "obs_space", obs_space, "a gymnasium Box")
+        self.cfg, self.spec, self.device = cfg, ActionSpec.from_space(action_space), resolve_device(cfg.device)
+        self.obs_dim = int(np.prod(obs_space.shape))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.policy = PolicyNet(obs_space, self.spec, cfg.hidden_sizes).to(self.device)
+            self.critic = CriticNet(obs_space, self.spec, cfg.hidden_sizes).to(self.device)
+        self.target_policy = copy.deepcopy(self.policy).requires_grad_(False)
+        self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.group_net = copy.deepcopy(self.policy).requires_grad_(False)
+        self.duals = Duals(self.spec.n_cont, cfg).to(self.device)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
+        self.policy_opt = torch.optim.Adam(self.policy.parameters(), lr=cfg.actor_lr)
+        self.dual_opt = torch.optim.Adam(self.duals.parameters(), lr=cfg.dual_lr)
+        self.buffer = ReplayBuffer(self.obs_dim, self.spec.n_cont, cfg.replay_capacity, seed)
+        self.gen = torch.Generator(self.device).manual_seed(seed)
+        self.act_rng = np.random.default_rng(seed + 1)
+        # Acting stays on the CPU (one observation per call); a copy is synced after each update.
+        self.actor = self.policy if self.device.type == "cpu" else copy.deepcopy(self.policy).cpu()
+        self.counters = {"updates": 0, "critic_steps": 0, "policy_steps": 0, "skipped_steps": 0}
+        self.profile: dict[str, float] | None = None  # set to {} to accumulate phase times (benchmarks)
+
+    # ----------------------------------------------------------------------------------- acting
+    def act(self, obs: np.ndarray, greedy: bool = False) -> tuple[Any, float]:
+        """An environment action and its behaviour log-probability (density at the applied action)."""
+        with torch.inference_mode():
+            mean, std, logits = self.actor(torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1))
+        mean, std, logits = mean[0].numpy(), std[0].numpy(), logits[0].numpy().astype(np.float64)
+        if greedy:
+            a_cont = np.clip(mean, -1.0, 1.0)
+        else:
+            a_cont = np.clip(mean + std * self.act_rng.standard_normal(mean.shape), -1.0, 1.0)
+        logp = float(np.sum(-0.5 * ((a_cont - mean) / std) ** 2 - np.log(std) - 0.5 * math.log(2 * math.pi)))
+        a_disc = 0
+        if logits.size:
+            log_probs = logits - logits.max()
+            log_probs -= np.log(np.exp(log_probs).sum())
+            if greedy:
+                a_disc = int(np.argmax(log_probs))
+            else:
+                a_disc = int(min(np.searchsorted(np.cumsum(np.exp(log_probs)), self.act_rng.random()),
+                                 logits.size - 1))
+            logp += float(log_probs[a_disc])
+        return self.spec.to_env(a_cont.astype(np.float32), a_disc), logp
+
+    # ------------------------------------------------------------------------------ experience
+    def observe(self, obs: np.ndarray, action: Any, reward: float, next_obs: np.ndarray, terminated: bool,
+                truncated: bool, behaviour_logp: float) -> None:
+        """Store one transition (action in the environment's format)."""
+        a_cont, a_disc = self.spec.from_env(action)
+        self.buffer.add(obs, a_cont, a_disc, reward, next_obs, terminated, truncated, behaviour_logp)
+
+    def observe_batch(self, batch: Mapping[str, np.ndarray]) -> None:
+        """Store a contiguous trajectory: keys obs, a_cont (normalised), a_disc, reward, next_obs,
+        terminated, truncated, logp; leading axis = time."""
+        self.buffer.add_batch(batch)
+
+    def export_transitions(self, since: int = 0) -> tuple[dict[str, np.ndarray], int]:
+        """Transitions added since cursor `since` (still held), as an observe_batch dict, and the new cursor."""
+        return self.buffer.export(since)
+
+    @property
+    def num_transitions(self) -> int:
+        return len(self.buffer)
+
+    def sample_states(self, n: int) -> np.ndarray:
+        return self.buffer.sample_states(n)
+
+    # -------------------------------------------------------------------------------- learning
+    def update(self, group_policy: GroupPolicy | None = None, num_batches: int | None = None) -> dict[str, float]:
+        """n batches, each a critic step then a policy step; diagnostics averaged over batches."""
+        if len(self.buffer) < self.cfg.min_replay_size:
+            return {"skipped_update": 1.0, "num_transitions": float(len(self.buffer))}
+        start, skipped0 = time.perf_counter(), self.counters["skipped_steps"]
+        group = None
+        if group_policy is not None:
+            self.group_net.load_state_dict(group_policy.weights)
+            group = self.group_net
+        diags: list[dict[str, torch.Tensor]] = []
+        for _ in range(self.cfg.num_batches if num_batches is None else num_batches):
+            diags.append(self._learn_batch(group))
+        self.counters["updates"] += 1
+        if self.actor is not self.policy:
+            self.actor.load_state_dict(self.policy.state_dict())
+        out = {k: float(torch.stack([d[k] for d in diags if k in d]).float().mean()) for k in diags[0]}
+        out.update(skipped_update=0.0, skipped_steps=float(self.counters["skipped_steps"] - skipped0),
+                   skipped_steps_total=float(self.counters["skipped_steps"]),
+                   num_transitions=float(len(self.buffer)), update_time_s=time.perf_counter() - start)
+        return out
+
+    def _tick(self, phase: str, t0: float) -> float:
+        if self.profile is None:
+            return t0
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        now = time.perf_counter()
+        self.profile[phase] = self.profile.get(phase, 0.0) + now - t0
+        return now
+
+    def _learn_batch(self, group: PolicyNet | None) -> dict[str, torch.Tensor]:
+        cfg, dev, K = self.cfg, self.device, self.spec.n_disc
+        T, M = cfg.retrace_steps, cfg.num_action_samples
+        N = cfg.batch_size // T
+        t0 = time.perf_counter()
+        seq = {k: torch.as_tensor(v, device=dev) for k, v in self.buffer.sample_sequences(N, T).items()}
+        obs, a_cont, a_disc = seq["obs"], seq["a_cont"], seq["a_disc"]
+        # The T + 1 states of each sequence: s_0, s'_0, ..., s'_{T-1}  -> [N * (T + 1), obs]
+        states = torch.cat([obs[:, :1], seq["next_obs"]], 1).reshape(N * (T + 1), -1)
+        t0 = self._tick("sample", t0)
+
+        # Targets: M target-policy samples per state through the target critic, one pass (no grad).
+        with torch.no_grad():
+            t_mean, t_std, t_logits = self.target_policy(states)
+            s_cont = t_mean + t_std * torch.randn((M,) + t_mean.shape, device=dev, generator=self.gen)
+            if K:
+                s_disc = torch.multinomial(torch.softmax(t_logits, -1), M, True, generator=self.gen).T
+            else:
+                s_disc = torch.zeros((M, states.shape[0]), dtype=torch.long, device=dev)
+            q_samples = self.target_critic(states.expand(M, -1, -1), s_cont.clamp(-1.0, 1.0),
+                                           one_hot(s_disc, K))  # [M, N(T+1)]
+            v = q_samples.mean(0).reshape(N, T + 1)
+            # Retrace inputs at (s_{t+1}, a_{t+1}); where continues[t] = 0 they are unused.
+            q_next = self.target_critic(obs[:, 1:], a_cont[:, 1:], one_hot(a_disc[:, 1:], K))
+            lp_next = policy_log_prob(*(x.reshape(N, T + 1, -1)[:, 1:T] for x in (t_mean, t_std, t_logits)),
+                                      a_cont[:, 1:], a_disc[:, 1:])
+            pad = torch.zeros((N, 1), device=dev)
+            targets = retrace_targets(seq["reward"], cfg.gamma * (~seq["terminated"]).float(), v[:, 1:],
+                                      torch.cat([q_next, pad], 1),
+                                      torch.cat([lp_next - seq["logp"][:, 1:], pad], 1),
+                                      seq["continues"].float(), cfg.retrace_lambda)
+        t0 = self._tick("targets", t0)
+
+        # Critic step: squared Retrace error over all N*T transitions.
+        q = self.critic(obs.reshape(N * T, -1), a_cont.reshape(N * T, -1), one_hot(a_disc.reshape(-1), K))
+        critic_loss = 0.5 * (q - targets.reshape(-1)).pow(2).mean()
+        if self._apply(critic_loss, [self.critic_opt], self.critic.parameters()):
+            self.counters["critic_steps"] += 1
+            _polyak(self.target_critic, self.critic, cfg.tau_critic)
+        t0 = self._tick("critic_step", t0)
+
+        # Policy step on the first T states of each sequence; terminal states s'_t are masked out.
+        def first_t(x: torch.Tensor, lead: tuple[int, ...]) -> torch.Tensor:
+            """Positions 0..T-1 of the T + 1 states of every sequence: [*lead, N(T+1), ...] -> [*lead, NT, ...]."""
+            n, rest = len(lead), x.shape[len(lead) + 1:]
+            return x.reshape(*lead, N, T + 1, *rest).narrow(n + 1, 0, T).reshape(*lead, N * T, *rest)
+
+        mask = torch.cat([torch.ones((N, 1), device=dev), (~seq["terminated"][:, :T - 1]).float()], 1).reshape(-1)
+        q_e, c_e, d_e = first_t(q_samples, (M,)), first_t(s_cont, (M,)), first_t(s_disc, (M,))
+        tm, ts, tl = (first_t(x, ()) for x in (t_mean, t_std, t_logits))
+        temp = mpo.positive(self.duals.temperature)
+        diag: dict[str, torch.Tensor] = {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean(),
+                                         "target_mean": targets.mean()}
+        loss = torch.zeros((), device=dev)
+        w_c = w_d = q_e
+        if self.spec.n_cont:
+            w_c, loss_t, d = mpo.estep_weights(q_e, temp[0], cfg.xi_continuous, mask)
+            loss = loss + loss_t
+            diag.update(temperature_c=d["temperature"], kl_estep_c=d["kl_estep"])
+        if K:
+            w_d, loss_t, d = mpo.estep_weights(q_e, temp[1], cfg.xi_discrete, mask)
+            loss = loss + loss_t
+            diag.update(temperature_d=d["temperature"], kl_estep_d=d["kl_estep"])
+        t0 = self._tick("estep", t0)
+        mean, std, logits = self.policy(first_t(states.reshape(N * (T + 1), -1), ()))
+        loss_c, d_c = mpo.gaussian_mstep_loss(mean, std, tm, ts, c_e, w_c, mpo.positive(self.duals.alpha_mean),
+                                              mpo.positive(self.duals.alpha_std), cfg.epsilon_mean,
+                                              cfg.epsilon_stddev, mask)
+        loss_d, d_d = mpo.categorical_mstep_loss(logits, tl, d_e, w_d, mpo.positive(self.duals.alpha_discrete),
+                                                 cfg.epsilon_discrete, mask)
+        loss = loss + loss_c + loss_d
+        diag.update(d_c, **d_d)
+        if group is not None:
+            with torch.no_grad():
+                g_mean, g_std, g_logits = group(first_t(states, ()))
+            loss_g, d_g = mpo.group_kl_loss(mean, std, logits, g_mean, g_std, g_logits, cfg.group_kl_continuous,
+                                            cfg.group_kl_discrete, cfg.group_kl_tolerance_continuous,
+                                            cfg.group_kl_tolerance_discrete, mask)
+            loss = loss + loss_g
+            diag.update(d_g)
+        diag["policy_loss"] = loss.detach()
+        params = list(self.policy.parameters()) + list(self.duals.parameters())
+        if self._apply(loss, [self.policy_opt, self.dual_opt], params):
+            self.counters["policy_steps"] += 1
+            _polyak(self.target_policy, self.policy, 1.0 - cfg.tau_actor)  # tau_a = retention
+        self._tick("mstep", t0)
+        return diag
+
+    def _apply(self, loss: torch.Tensor, optimisers: list[torch.optim.Optimizer], params) -> bool:
+        """Backward and step; a non-finite loss or gradient skips the step (weights untouched) and is counted."""
+        for opt in optimisers:
+            opt.zero_grad(set_to_none=True)
+        ok = bool(torch.isfinite(loss))
+        if ok:
+            loss.backward()
+            norm = nn.utils.clip_grad_norm_(list(params), self.cfg.grad_clip_norm)
+            ok = bool(torch.isfinite(norm))
+        if not ok:
+            for opt in optimisers:
+                opt.zero_grad(set_to_none=True)
+            self.counters["skipped_steps"] += 1
+            return False
+        for opt in optimisers:
+            opt.step()
+        return True
+
+    # ------------------------------------------------------------------------------- weights/state
+    def policy_weights(self) -> dict[str, torch.Tensor]:
+        return cpu_copy(self.policy.state_dict())
+
+    def critic_weights(self) -> dict[str, torch.Tensor]:
+        return cpu_copy(self.critic.state_dict())
+
+    def load_policy_weights(self, weights: Mapping[str, torch.Tensor]) -> None:
+        """Set the policy, the target policy (= the M-step reference) and the acting copy to `weights`."""
+        for net in {id(n): n for n in (self.policy, self.target_policy, self.actor)}.values():
+            net.load_state_dict(weights)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Networks, targets, optimisers, duals, counters and RNGs (not the buffer: see buffer.state_dict)."""
+        return cpu_copy({
+            "policy": self.policy.state_dict(), "target_policy": self.target_policy.state_dict(),
+            "critic": self.critic.state_dict(), "target_critic": self.target_critic.state_dict(),
+            "duals": self.duals.state_dict(), "critic_opt": self.critic_opt.state_dict(),
+            "policy_opt": self.policy_opt.state_dict(), "dual_opt": self.dual_opt.state_dict(),
+            "counters": dict(self.counters), "gen": self.gen.get_state(),
+            "act_rng": _rng_state_out(self.act_rng)})
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        for name in ("policy", "target_policy", "critic", "target_critic", "duals"):
+            getattr(self, name).load_state_dict(state[name])
+        for name in ("critic_opt", "policy_opt", "dual_opt"):
+            getattr(self, name).load_state_dict(state[name])
+        if self.actor is not self.policy:
+            self.actor.load_state_dict(self.policy.state_dict())
+        self.counters = {k: int(v) for k, v in state["counters"].items()}
+        self.gen.set_state(state["gen"])
+        self.act_rng.bit_generator.state = _rng_state_in(state["act_rng"])
+
+
+def _polyak(target: nn.Module, online: nn.Module, rate: float) -> None:
+    """target <- (1 - rate) * target + rate * online (buffers copied)."""
+    with torch.no_grad():
+        t_params, o_params = list(target.parameters()), list(online.parameters())
+        torch._foreach_lerp_(t_params, o_params, rate)
+        for tb, ob in zip(target.buffers(), online.buffers()):
+            tb.copy_(ob)

@@ -1,0 +1,129 @@
+"""Hybrid MPO losses as pure functions (paper Appendix A; Abdolmaleki et al. 2018; Neunert et al. 2020).
+
+Shapes: M sampled actions per state, B states, D continuous dims, K categories. A `mask [B]`
+(1 = use the state) lets the learner drop terminal states; every mean over states is masked.
+Every loss returns `(loss, diagnostics)` where diagnostics are detached scalar tensors.
+An absent action part (D = 0 or K = 0) gives zero loss terms.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch.nn import functional as F
+
+Diag = dict[str, torch.Tensor]
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+def positive(param: torch.Tensor) -> torch.Tensor:
+    """A dual variable kept positive: softplus of its free parameter (Acme's projection)."""
+    return F.softplus(param) + 1e-8
+
+
+def inverse_positive(value: float) -> float:
+    """The free parameter whose `positive` is `value` (for initialisation)."""
+    return value + math.log(-math.expm1(-value))
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean over the last axis (states) of x [..., B] with weights mask [B]."""
+    return (x * mask).sum(-1) / mask.sum().clamp_min(1.0)
+
+
+def gaussian_log_prob(a: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """Per-dimension log N(a | mean, std); broadcasts, returns [..., D]."""
+    return -0.5 * ((a - mean) / std) ** 2 - torch.log(std) - 0.5 * _LOG_2PI
+
+
+def gaussian_kl(mean_p: torch.Tensor, std_p: torch.Tensor, mean_q: torch.Tensor, std_q: torch.Tensor) -> torch.Tensor:
+    """Per-dimension KL(N(mean_p, std_p) || N(mean_q, std_q)), closed form; [..., D]."""
+    return torch.log(std_q / std_p) + (std_p ** 2 + (mean_p - mean_q) ** 2) / (2.0 * std_q ** 2) - 0.5
+
+
+def categorical_kl(logits_p: torch.Tensor, logits_q: torch.Tensor) -> torch.Tensor:
+    """KL(Cat(p) || Cat(q)) = sum_k p_k (log p_k - log q_k); [...]. Zero for K = 0."""
+    logp, logq = F.log_softmax(logits_p, -1), F.log_softmax(logits_q, -1)
+    return (logp.exp() * (logp - logq)).sum(-1)
+
+
+def estep_weights(q_values: torch.Tensor, temperature: torch.Tensor, epsilon: float,
+                  mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, Diag]:
+    """E-step, MPO Eq. (7)-(9): q(a|s) ∝ pi_k(a|s) exp(Q/eta) over M samples, and the temperature dual.
+
+    q_values [M, B] (no gradient), temperature eta scalar (with gradient). Returns the weights
+    [M, B] (no gradient), the dual loss g(eta) = eta*eps + eta * E_s[logmeanexp_j Q_j/eta], and
+    diagnostics. Minimising g over eta enforces E_s KL(q || pi_k) <= eps.
+    """
+    q = q_values.detach()
+    tempered = q / temperature
+    weights = torch.softmax(tempered.detach(), dim=0)
+    log_mean_exp = torch.logsumexp(tempered, dim=0) - math.log(q.shape[0])
+    loss = temperature * epsilon + temperature * masked_mean(log_mean_exp, mask)
+    # KL(q || uniform over the M samples), the quantity the bound constrains.
+    kl_q = masked_mean((weights * torch.log(weights.clamp_min(1e-30) * q.shape[0])).sum(0), mask)
+    return weights, loss, {"temperature": temperature.detach(), "kl_estep": kl_q.detach()}
+
+
+def gaussian_mstep_loss(mean: torch.Tensor, std: torch.Tensor, target_mean: torch.Tensor, target_std: torch.Tensor,
+                        actions: torch.Tensor, weights: torch.Tensor, alpha_mean: torch.Tensor,
+                        alpha_std: torch.Tensor, epsilon_mean: float, epsilon_std: float,
+                        mask: torch.Tensor) -> tuple[torch.Tensor, Diag]:
+    """M-step for the Gaussian, decoupled mean / std (Abdolmaleki et al. 2018 Sec. 4.2.1).
+
+    mean/std [B, D] online, target_* [B, D] (the reference pi_k, no gradient), actions [M, B, D],
+    weights [M, B], alpha_* [D] positive multipliers (with gradient). Loss:
+      -E_s sum_j w_j [log N(a_j|mu, sigma_k) + log N(a_j|mu_k, sigma)]
+      + sg(alpha_mu) KL_mu + sg(alpha_sigma) KL_sigma + alpha_mu (eps_mu - sg KL_mu) + alpha_sigma (eps_sigma - sg KL_sigma)
+    with per-dimension KL_mu = E_s KL(N(mu_k, sigma_k) || N(mu, sigma_k)), KL_sigma = E_s KL(N(mu_k, sigma_k) || N(mu_k, sigma)).
+    """
+    if mean.shape[-1] == 0:
+        zero = mean.sum() * 0.0
+        return zero, {}
+    tm, ts = target_mean.detach(), target_std.detach()
+    w = weights.detach().unsqueeze(-1)  # [M, B, 1]
+    logp_mean = gaussian_log_prob(actions, mean, ts)  # pi with online mean, reference std
+    logp_std = gaussian_log_prob(actions, tm, std)  # pi with reference mean, online std
+    nll_mean = -masked_mean((w * logp_mean).sum(0).transpose(0, 1), mask)  # [D]
+    nll_std = -masked_mean((w * logp_std).sum(0).transpose(0, 1), mask)
+    kl_mean = masked_mean(gaussian_kl(tm, ts, mean, ts).transpose(0, 1), mask)  # [D]
+    kl_std = masked_mean(gaussian_kl(tm, ts, tm, std).transpose(0, 1), mask)
+    penalty = alpha_mean.detach() * kl_mean + alpha_std.detach() * kl_std
+    dual = alpha_mean * (epsilon_mean - kl_mean.detach()) + alpha_std * (epsilon_std - kl_std.detach())
+    loss = (nll_mean + nll_std + penalty + dual).sum()
+    return loss, {"nll_c": (nll_mean + nll_std).sum().detach(), "kl_mean": kl_mean.sum().detach(),
+                  "kl_std": kl_std.sum().detach(), "alpha_mean": alpha_mean.detach().mean(),
+                  "alpha_std": alpha_std.detach().mean(), "std": masked_mean(std.detach().mean(-1), mask)}
+
+
+def categorical_mstep_loss(logits: torch.Tensor, target_logits: torch.Tensor, actions: torch.Tensor,
+                           weights: torch.Tensor, alpha: torch.Tensor, epsilon: float,
+                           mask: torch.Tensor) -> tuple[torch.Tensor, Diag]:
+    """M-step for the categorical (Neunert et al. 2020 Eq. 6): weighted ML under KL(pi_k^d || pi^d) <= eps_d.
+
+    logits [B, K] online, target_logits [B, K] reference, actions [M, B] long, weights [M, B].
+    """
+    if logits.shape[-1] == 0:
+        zero = logits.sum() * 0.0
+        return zero, {}
+    logp = F.log_softmax(logits, -1)  # [B, K]
+    logp_a = logp.unsqueeze(0).expand(actions.shape[0], -1, -1).gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    nll = -masked_mean((weights.detach() * logp_a).sum(0), mask)
+    kl = masked_mean(categorical_kl(target_logits.detach(), logits), mask)
+    loss = nll + alpha.detach() * kl + alpha * (epsilon - kl.detach())
+    return loss, {"nll_d": nll.detach(), "kl_discrete": kl.detach(), "alpha_discrete": alpha.detach()}
+
+
+def group_kl_loss(mean: torch.Tensor, std: torch.Tensor, logits: torch.Tensor, group_mean: torch.Tensor,
+                  group_std: torch.Tensor, group_logits: torch.Tensor, lambda_c: float, lambda_d: float,
+                  tolerance_c: float, tolerance_d: float, mask: torch.Tensor) -> tuple[torch.Tensor, Diag]:
+    """Forward KL to the group policy, paper Eq. (agent): lambda_c KL(pi_g^c||pi_i^c) + lambda_d KL(pi_g^d||pi_i^d).
+
+    For independent factors KL(pi_g || pi_i) = KL_c + KL_d exactly (the pi_g^d, pi_g^c factors in
+    Eq. (agent) integrate to 1). Each part is penalised only above its tolerance eps_g (docs/learner.md):
+    lambda * max(0, E_s KL - eps_g). Gradient flows into the agent policy only.
+    """
+    kl_c = masked_mean(gaussian_kl(group_mean.detach(), group_std.detach(), mean, std).sum(-1), mask)
+    kl_d = masked_mean(categorical_kl(group_logits.detach(), logits), mask)
+    loss = lambda_c * F.relu(kl_c - tolerance_c) + lambda_d * F.relu(kl_d - tolerance_d)
+    return loss, {"kl_group_c": kl_c.detach(), "kl_group_d": kl_d.detach(), "loss_group": loss.detach()}

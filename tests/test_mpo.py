@@ -1,0 +1,123 @@
+"""MPO losses on hand-made numbers (fleet_ray.agents.mpo)."""
+import math
+
+import pytest
+import torch
+from torch.distributions import Categorical, Normal, kl_divergence
+
+from fleet_ray.agents import mpo
+
+
+def test_gaussian_kl_closed_form():
+    # KL(N(0,1) || N(1,2)) = log 2 + (1 + 1) / 8 - 1/2
+    kl = mpo.gaussian_kl(torch.tensor([0.0]), torch.tensor([1.0]), torch.tensor([1.0]), torch.tensor([2.0]))
+    assert kl.item() == pytest.approx(math.log(2.0) + 0.25 - 0.5, abs=1e-6)
+    g = torch.Generator().manual_seed(0)
+    mp, mq = torch.randn(5, 3, generator=g), torch.randn(5, 3, generator=g)
+    sp, sq = torch.rand(5, 3, generator=g) + 0.1, torch.rand(5, 3, generator=g) + 0.1
+    ref = kl_divergence(Normal(mp, sp), Normal(mq, sq))
+    assert torch.allclose(mpo.gaussian_kl(mp, sp, mq, sq), ref, atol=1e-5)
+    assert torch.allclose(mpo.gaussian_kl(mp, sp, mp, sp), torch.zeros(5, 3), atol=1e-7)
+
+
+def test_categorical_kl_closed_form():
+    # p = [1/2, 1/2], q = [1/4, 3/4]: 1/2 log 2 + 1/2 log(2/3)
+    kl = mpo.categorical_kl(torch.log(torch.tensor([0.5, 0.5])), torch.log(torch.tensor([0.25, 0.75])))
+    assert kl.item() == pytest.approx(0.5 * math.log(2.0) + 0.5 * math.log(2.0 / 3.0), abs=1e-6)
+    g = torch.Generator().manual_seed(1)
+    lp, lq = torch.randn(4, 3, generator=g), torch.randn(4, 3, generator=g)
+    assert torch.allclose(mpo.categorical_kl(lp, lq), kl_divergence(Categorical(logits=lp), Categorical(logits=lq)),
+                          atol=1e-6)
+    assert mpo.categorical_kl(torch.zeros(2, 0), torch.zeros(2, 0)).abs().sum() == 0  # absent part
+
+
+def test_temperature_dual_value_and_gradient():
+    # Q = [1, 3] for one state (M = 2), eta = 2, eps = 0.1.
+    q = torch.tensor([[1.0], [3.0]])
+    eta = torch.tensor(2.0, requires_grad=True)
+    weights, loss, _ = mpo.estep_weights(q, eta, 0.1, torch.ones(1))
+    lme = math.log((math.exp(0.5) + math.exp(1.5)) / 2.0)
+    assert loss.item() == pytest.approx(2.0 * 0.1 + 2.0 * lme, abs=1e-6)
+    w = [math.exp(0.5) / (math.exp(0.5) + math.exp(1.5)), math.exp(1.5) / (math.exp(0.5) + math.exp(1.5))]
+    assert weights[:, 0].tolist() == pytest.approx(w, abs=1e-6)
+    loss.backward()
+    # d/deta [eta eps + eta lme(Q/eta)] = eps + lme - sum_j w_j Q_j / eta
+    assert eta.grad.item() == pytest.approx(0.1 + lme - (w[0] * 1.0 + w[1] * 3.0) / 2.0, abs=1e-6)
+
+
+def test_estep_weights_masked_states_do_not_count():
+    q = torch.tensor([[1.0, 100.0], [3.0, -100.0]])
+    eta = torch.tensor(2.0)
+    _, loss_masked, _ = mpo.estep_weights(q, eta, 0.1, torch.tensor([1.0, 0.0]))
+    _, loss_one, _ = mpo.estep_weights(q[:, :1], eta, 0.1, torch.ones(1))
+    assert loss_masked.item() == pytest.approx(loss_one.item(), abs=1e-6)
+
+
+def test_positive_dual_and_inverse():
+    for v in (1e-3, 1.0, 10.0):
+        assert mpo.positive(torch.tensor(mpo.inverse_positive(v))).item() == pytest.approx(v, rel=1e-4)
+    assert mpo.positive(torch.tensor(-50.0)).item() > 0
+
+
+def test_gaussian_mstep_moves_mean_towards_weighted_action_and_multiplier_follows_kl():
+    mean = torch.zeros(1, 1, requires_grad=True)
+    std = torch.ones(1, 1)
+    actions = torch.tensor([[[-1.0]], [[1.0]]])  # M = 2 samples, B = 1, D = 1
+    weights = torch.tensor([[0.1], [0.9]])
+    alpha_m = torch.ones(1, requires_grad=True)
+    alpha_s = torch.ones(1, requires_grad=True)
+    loss, diag = mpo.gaussian_mstep_loss(mean, std, torch.zeros(1, 1), std, actions, weights, alpha_m, alpha_s,
+                                         0.1, 0.001, torch.ones(1))
+    loss.backward()
+    assert mean.grad.item() < 0  # gradient descent raises the mean towards the heavily weighted +1
+    assert diag["kl_mean"].item() == pytest.approx(0.0, abs=1e-7)
+    assert alpha_m.grad.item() == pytest.approx(0.1, abs=1e-6)  # d/dalpha alpha (eps - KL), KL = 0
+
+
+def test_categorical_mstep_kl_penalty_and_dual():
+    logits = torch.tensor([[2.0, 0.0]], requires_grad=True)
+    target = torch.zeros(1, 2)
+    alpha = torch.tensor(1.0, requires_grad=True)
+    actions = torch.tensor([[0], [1]])
+    loss, diag = mpo.categorical_mstep_loss(logits, target, actions, torch.tensor([[0.5], [0.5]]), alpha, 0.1,
+                                            torch.ones(1))
+    kl = mpo.categorical_kl(target, logits.detach())
+    assert diag["kl_discrete"].item() == pytest.approx(kl.item(), abs=1e-6)
+    loss.backward()
+    assert alpha.grad.item() == pytest.approx(0.1 - kl.item(), abs=1e-6)
+
+
+def _group_loss(shift: float, tol: float = 0.0):
+    mean, std, logits = torch.zeros(4, 1), torch.ones(4, 1), torch.zeros(4, 3)
+    g_mean, g_std, g_logits = mean + shift, std * (1.0 + shift), logits + torch.tensor([shift, 0.0, -shift])
+    return mpo.group_kl_loss(mean, std, logits, g_mean, g_std, g_logits, 0.8, 0.6, tol, tol, torch.ones(4))
+
+
+def test_group_kl_zero_when_equal_and_grows_with_separation():
+    loss0, d0 = _group_loss(0.0)
+    assert loss0.item() == pytest.approx(0.0, abs=1e-7)
+    assert d0["kl_group_c"].item() == pytest.approx(0.0, abs=1e-7)
+    assert d0["kl_group_d"].item() == pytest.approx(0.0, abs=1e-7)
+    losses = [_group_loss(s)[0].item() for s in (0.1, 0.3, 0.6, 1.0)]
+    assert all(b > a > 0 for a, b in zip(losses, losses[1:]))
+    # Eq. (agent) weighting: lambda_c KL_c + lambda_d KL_d
+    loss, d = _group_loss(0.5)
+    assert loss.item() == pytest.approx(0.8 * d["kl_group_c"].item() + 0.6 * d["kl_group_d"].item(), rel=1e-6)
+
+
+def test_group_kl_tolerance_is_a_free_band():
+    loss, d = _group_loss(0.1, tol=0.05)
+    assert d["kl_group_c"].item() < 0.05 and d["kl_group_d"].item() < 0.05
+    assert loss.item() == 0.0
+    loss, d = _group_loss(1.0, tol=0.05)
+    expected = 0.8 * (d["kl_group_c"].item() - 0.05) + 0.6 * (d["kl_group_d"].item() - 0.05)
+    assert loss.item() == pytest.approx(expected, rel=1e-6)
+
+
+def test_group_kl_gradient_reaches_only_the_agent():
+    mean = torch.zeros(2, 1, requires_grad=True)
+    g_mean = torch.ones(2, 1, requires_grad=True)
+    loss, _ = mpo.group_kl_loss(mean, torch.ones(2, 1), torch.zeros(2, 0), g_mean, torch.ones(2, 1),
+                                torch.zeros(2, 0), 0.8, 0.6, 0.0, 0.0, torch.ones(2))
+    loss.backward()
+    assert mean.grad.abs().sum() > 0 and g_mean.grad is None
