@@ -1,0 +1,118 @@
+"""The paper's figures as PNG files (matplotlib, Agg backend): one function per figure."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
+
+from fleet_ray.report.stats import (COMPONENTS, CURVE_METRICS, DISTRIBUTION_METRICS, component_shares,  # noqa: E402
+                                    learning_curve, scheme_order)
+
+LABELS = {"reward_per_step": "reward per step", "mpg": "MPG", "accel_rmse": "accel. RMSE [m/s²]",
+          "shifts_per_km": "shifts per km", "individual": "individual (baseline)", "shared": "shared learning",
+          "impala": "IMPALA", "modified_impala": "modified IMPALA", "t_batch_sampling_s": "batch sampling",
+          "t_advantage_weights_s": "advantage weights", "t_loss_s": "loss", "t_backward_s": "backpropagation",
+          "t_optimizer_step_s": "optimizer step"}
+
+
+def _label(key: str) -> str:
+    return LABELS.get(key, key)
+
+
+def _save(fig, path: Path) -> Path:
+    for ax in fig.axes:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_learning_curves(metrics: pd.DataFrame, title: str, path: Path) -> Path:
+    """fig:scenario1results / scenario3results: per scheme (column) and metric (row), the fleet mean
+    after each training route with the min-max band of the vehicles."""
+    schemes = scheme_order(metrics["scheme"])
+    fig, axes = plt.subplots(len(CURVE_METRICS), len(schemes), figsize=(3.6 * len(schemes), 9),
+                             squeeze=False, sharex=True, sharey="row")
+    for row, metric in enumerate(CURVE_METRICS):
+        curve = learning_curve(metrics, metric)
+        for col, scheme in enumerate(schemes):
+            c = curve[curve["scheme"] == scheme]
+            ax = axes[row][col]
+            x = c["route_idx"] + 1
+            ax.plot(x, c["mean"], marker="o", ms=3, label="fleet mean")
+            ax.fill_between(x, c["min"], c["max"], alpha=0.3, label="vehicle min-max")
+            ax.grid(alpha=0.3)
+            if row == 0:
+                ax.set_title(_label(scheme))
+            if col == 0:
+                ax.set_ylabel(_label(metric))
+            if row == len(CURVE_METRICS) - 1:
+                ax.set_xlabel("training route")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_reward_vs_fleet_size(summary: pd.DataFrame, title: str, path: Path) -> Path:
+    """fig:scenario2results: mean +- std (over runs) of the fleet's reward per step against fleet size."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for scheme in scheme_order(summary["scheme"]):
+        s = summary[summary["scheme"] == scheme].sort_values("fleet_size")
+        ax.errorbar(s["fleet_size"], s["mean"], yerr=s["std"], marker="o", capsize=3, label=_label(scheme))
+    ax.set_xlabel("fleet size (vehicles)")
+    ax.set_ylabel("mean reward per step")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    return _save(fig, path)
+
+
+def plot_update_cost(times: pd.DataFrame, title: str, path: Path) -> Path:
+    """fig:scenario2computation: (a) group/central update time vs fleet size, (b) the components'
+    shares of the group-policy regression, (c) bytes the coordinator receives per update."""
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for (scheme, kind), s in times.groupby(["scheme", "kind"]):
+        s = s.sort_values("fleet_size")
+        lab = f"{_label(scheme)} ({kind.replace('_', ' ')})"
+        axes[0].errorbar(s["fleet_size"], s["t_total_mean"], yerr=s["t_total_std"], marker="o", capsize=3, label=lab)
+        axes[2].plot(s["fleet_size"], s["bytes_received"] / 1e6, marker="o", label=lab)
+    axes[0].set(xlabel="fleet size (vehicles)", ylabel="update time [s]", title="(a) update time")
+    axes[2].set(xlabel="fleet size (vehicles)", ylabel="MB received per update", title="(c) data to coordinator")
+    group = times[times["kind"] == "group_update"]
+    if group.empty:
+        group = times
+    group = group.groupby("fleet_size")[list(COMPONENTS)].mean().reset_index()
+    shares = component_shares(group)
+    bottom = pd.Series(0.0, index=shares.index)
+    x = group["fleet_size"].astype(str)
+    for comp in COMPONENTS:
+        axes[1].bar(x, shares[comp], bottom=bottom, label=_label(comp))
+        bottom = bottom + shares[comp]
+    axes[1].set(xlabel="fleet size (vehicles)", ylabel="share of update time [%]",
+                title="(b) group-update components", ylim=(0, 100))
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_distributions(metrics: pd.DataFrame, title: str, path: Path) -> Path:
+    """fig:scenario2performance: box plots per scheme of MPG, acceleration RMSE and shifts per km over
+    every evaluation of every vehicle."""
+    schemes = scheme_order(metrics["scheme"])
+    fig, axes = plt.subplots(1, len(DISTRIBUTION_METRICS), figsize=(4.5 * len(DISTRIBUTION_METRICS), 4))
+    for ax, metric in zip(axes, DISTRIBUTION_METRICS):
+        data = [metrics.loc[metrics["scheme"] == s, metric].dropna().to_numpy() for s in schemes]
+        ax.boxplot(data, showmeans=True)
+        ax.set_xticks(range(1, len(schemes) + 1), [_label(s) for s in schemes], rotation=20, fontsize=8)
+        ax.set_ylabel(_label(metric))
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    return _save(fig, path)

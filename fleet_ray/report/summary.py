@@ -1,0 +1,93 @@
+"""`write_report`: run folders -> the paper's figures (PNG) and a Markdown summary."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import pandas as pd
+
+from fleet_ray.report import figures
+from fleet_ray.report.load import RunTables, load_runs
+from fleet_ray.report.stats import (COMPONENTS, final_evaluations, reward_vs_fleet_size, scheme_order,
+                                    update_times)
+
+
+def markdown_table(df: pd.DataFrame, floatfmt: str = ".4g") -> str:
+    """A GitHub-flavoured Markdown table of df (no extra dependency)."""
+    def cell(v) -> str:
+        return format(v, floatfmt) if isinstance(v, float) else str(v)
+    head = "| " + " | ".join(map(str, df.columns)) + " |"
+    rule = "|" + "|".join("---" for _ in df.columns) + "|"
+    rows = ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join([head, rule, *rows])
+
+
+def _runs_table(t: RunTables) -> pd.DataFrame:
+    final = final_evaluations(t.metrics)
+    keys = ["run", "scenario", "scheme", "fleet_size", "seed"]
+    routes = t.metrics.groupby(keys)["route_idx"].max().add(1).rename("routes")
+    means = final.groupby(keys)[["reward_per_step", "mpg", "accel_rmse", "shifts_per_km"]].mean()
+    return means.join(routes).reset_index()[keys + ["routes", "reward_per_step", "mpg", "accel_rmse",
+                                                   "shifts_per_km"]]
+
+
+def write_report(paths: Iterable[str | Path], out_dir: str | Path, fleet_sizes: Sequence[int] = ()) -> list[Path]:
+    """Write every figure the runs below `paths` support, and summary.md, into out_dir; return the files.
+
+    fleet_sizes restricts the per-fleet-size figures (learning curves, distributions); () = all."""
+    t = load_runs(paths)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    notes: list[str] = []
+    rvf = reward_vs_fleet_size(t.metrics)
+    times = update_times(t.timings)
+    for scen in sorted(t.metrics["scenario"].unique()):
+        m = t.metrics[t.metrics["scenario"] == scen]
+        for n in sorted(m["fleet_size"].unique()):
+            if fleet_sizes and n not in fleet_sizes:
+                continue
+            mn = m[m["fleet_size"] == n]
+            written.append(figures.plot_learning_curves(
+                mn, f"{scen}: learning progression, {n} vehicles (mean, min-max band)",
+                out / f"learning_curves_{scen}_n{n}.png"))
+            written.append(figures.plot_distributions(
+                mn, f"{scen}: evaluations of {n}-vehicle fleets", out / f"distributions_{scen}_n{n}.png"))
+        written.append(figures.plot_reward_vs_fleet_size(
+            rvf[rvf["scenario"] == scen], f"{scen}: reward per step vs fleet size",
+            out / f"reward_vs_fleet_size_{scen}.png"))
+        ts = times[times["scenario"] == scen]
+        if ts.empty:
+            notes.append(f"`update_cost_{scen}.png` not drawn: no group or central updates in the {scen} runs "
+                         "(only the individual scheme?)")
+        else:
+            written.append(figures.plot_update_cost(ts, f"{scen}: group / central policy update cost",
+                                                    out / f"update_cost_{scen}.png"))
+    summary = out / "summary.md"
+    summary.write_text(_summary_markdown(t, rvf, times, written, notes))
+    return written + [summary]
+
+
+def _summary_markdown(t: RunTables, rvf: pd.DataFrame, times: pd.DataFrame, figs: list[Path],
+                      notes: list[str]) -> str:
+    schemes = ", ".join(scheme_order(t.metrics["scheme"]))
+    lines = ["# fleet_ray report", "",
+             f"{len(t.run_dirs)} run folder(s), {len(t.metrics)} evaluation rows; schemes: {schemes}.", "",
+             "## Runs (last evaluation of every vehicle, fleet mean)", "", markdown_table(_runs_table(t)), "",
+             "## Reward per step against fleet size",
+             "", "Per run: the fleet-mean reward per step of each evaluation, averaged over the training "
+             "routes; then mean and std over the runs (seeds) of each scheme and fleet size.", "",
+             markdown_table(rvf), ""]
+    lines += ["## Group / central update cost", ""]
+    if times.empty:
+        lines += ["No group-policy or central-learner updates in these runs.", ""]
+    else:
+        cols = ["scenario", "scheme", "kind", "fleet_size", "n", "t_total_mean", "t_total_std", *COMPONENTS,
+                "bytes_received"]
+        lines += ["Seconds per update (mean over updates); bytes the coordinator received per update.", "",
+                  markdown_table(times[cols]), ""]
+    lines += ["## Figures", ""]
+    lines += [f"![{f.stem}]({f.name})" for f in figs]
+    if notes:
+        lines += ["", "## Not drawn", "", *[f"- {n}" for n in notes]]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,160 @@
+"""The report on synthetic run folders in the documented output schema (docs/outputs.md)."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fleet_ray.report.__main__ import main as report_main
+from fleet_ray.report.load import REQUIRED_METRIC_COLUMNS, find_run_dirs, load_runs
+from fleet_ray.report.stats import COMPONENTS, component_shares, learning_curve, reward_vs_fleet_size
+from fleet_ray.report.summary import write_report
+
+NAN = float("nan")
+
+
+def write_synthetic_run(run_dir: Path, scheme: str, fleet_size: int, seed: int, scenario: str = "s2_suburban",
+                        num_routes: int = 4, group_updates: int = 3) -> Path:
+    """A run folder with metrics.parquet, timings.parquet and summary.json; values depend on the inputs."""
+    rng = np.random.default_rng(1000 * fleet_size + seed)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for r in range(num_routes):
+        for v in range(fleet_size):
+            rows.append(dict(
+                run_id=run_dir.name, scheme=scheme, scenario=scenario, fleet_size=fleet_size, seed=seed, vehicle=v,
+                route_idx=r, route_name=f"route_{r}", sim_time_s=1000.0 * (r + 1),
+                reward_per_step=-1.0 + 0.1 * r + 0.05 * rng.standard_normal(), mpg=6.0 + 0.2 * r + rng.random(),
+                accel_rmse=0.5 - 0.05 * r + 0.1 * rng.random(), shifts_per_km=3.0 + rng.random(), collisions=0,
+                fuel_g=1000.0, distance_km=5.0, group_version=r - 1 if scheme != "individual" else -1,
+                policy_lag=0, wall_time_s=float(r)))
+    pd.DataFrame(rows).to_parquet(run_dir / "metrics.parquet")
+    timing = []
+    for v in range(fleet_size):
+        for i in range(num_routes):
+            timing.append(dict(run_id=run_dir.name, kind="learner_update", vehicle=v, index=i, n_agents=1,
+                               t_total_s=0.5, t_batch_sampling_s=NAN, t_advantage_weights_s=NAN, t_loss_s=NAN,
+                               t_backward_s=NAN, t_optimizer_step_s=NAN, bytes_received=0, bytes_sent=100,
+                               wall_clock_s=float(i)))
+    kind = {"shared": "group_update", "impala": "central_update", "modified_impala": "central_update"}.get(scheme)
+    for i in range(group_updates if kind else 0):
+        parts = [0.01 * fleet_size, 0.02 * fleet_size, 0.03 * fleet_size, 0.01, 0.005]
+        timing.append(dict(run_id=run_dir.name, kind=kind, vehicle=-1, index=i, n_agents=fleet_size,
+                           t_total_s=sum(parts), t_batch_sampling_s=parts[0], t_advantage_weights_s=parts[1],
+                           t_loss_s=parts[2], t_backward_s=parts[3], t_optimizer_step_s=parts[4],
+                           bytes_received=10_000 * fleet_size, bytes_sent=5_000, wall_clock_s=float(i)))
+    pd.DataFrame(timing).to_parquet(run_dir / "timings.parquet")
+    (run_dir / "summary.json").write_text(json.dumps({"run_id": run_dir.name, "scheme": scheme, "rows": len(rows)}))
+    return run_dir
+
+
+def _sweep(root: Path) -> Path:
+    """A nested multirun-like folder: 2 schemes x fleet sizes 1, 3 x 2 seeds, plus one individual run."""
+    for scheme in ("shared", "modified_impala"):
+        for n in (1, 3):
+            for seed in (0, 1):
+                write_synthetic_run(root / "sweep" / f"{scheme}_n{n}_s{seed}", scheme, n, seed)
+    write_synthetic_run(root / "single" / "run", "individual", 3, 0)
+    return root
+
+
+def _png_ok(path: Path) -> bool:
+    return path.exists() and path.stat().st_size > 1000 and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_stats_learning_curve_mean_and_band():
+    m = pd.DataFrame(dict(scheme=["a"] * 4, route_idx=[0, 0, 1, 1], reward_per_step=[1.0, 3.0, 2.0, 6.0]))
+    c = learning_curve(m, "reward_per_step")
+    assert c["mean"].tolist() == [2.0, 4.0]
+    assert c["min"].tolist() == [1.0, 2.0] and c["max"].tolist() == [3.0, 6.0]
+
+
+def test_stats_reward_vs_fleet_size_averages_fleet_then_routes_then_runs():
+    rows = []
+    for run, seed, vals in (("r0", 0, [[-1.0, -3.0], [-2.0, -2.0]]), ("r1", 1, [[-4.0, -4.0], [-4.0, -4.0]])):
+        for route, per_vehicle in enumerate(vals):
+            for v, x in enumerate(per_vehicle):
+                rows.append(dict(run=run, scenario="s", scheme="shared", fleet_size=2, seed=seed, vehicle=v,
+                                 route_idx=route, reward_per_step=x))
+    out = reward_vs_fleet_size(pd.DataFrame(rows))
+    assert len(out) == 1
+    assert out["mean"].iloc[0] == pytest.approx(-3.0)  # runs: -2 and -4
+    assert out["std"].iloc[0] == pytest.approx(np.std([-2.0, -4.0], ddof=1))
+    assert out["n_runs"].iloc[0] == 2
+
+
+def test_stats_component_shares_sum_to_100():
+    times = pd.DataFrame({c: [1.0, 0.0] for c in COMPONENTS})
+    shares = component_shares(times)
+    assert shares.iloc[0].sum() == pytest.approx(100.0)
+    assert shares.iloc[1].sum() == 0.0  # all-zero row: no division by zero
+
+
+def test_find_run_dirs_nested_and_deduplicated(tmp_path):
+    root = _sweep(tmp_path)
+    dirs = find_run_dirs([root, root / "sweep" / "shared_n1_s0", root / "single" / "run" / "metrics.parquet"])
+    assert len(dirs) == 9
+    t = load_runs([root])
+    assert t.metrics["run"].nunique() == 9
+    assert set(t.timings["kind"]) == {"learner_update", "group_update", "central_update"}
+
+
+def test_report_writes_every_figure_and_summary(tmp_path):
+    root = _sweep(tmp_path)
+    out = tmp_path / "report"
+    files = write_report([root], out)
+    pngs = sorted(f.name for f in files if f.suffix == ".png")
+    assert pngs == sorted(["learning_curves_s2_suburban_n1.png", "learning_curves_s2_suburban_n3.png",
+                           "distributions_s2_suburban_n1.png", "distributions_s2_suburban_n3.png",
+                           "reward_vs_fleet_size_s2_suburban.png", "update_cost_s2_suburban.png"])
+    assert all(_png_ok(out / p) for p in pngs)
+    text = (out / "summary.md").read_text()
+    for p in pngs:
+        assert f"({p})" in text
+    assert "| s2_suburban | shared | 3 |" in text  # reward-vs-size row
+    assert "group_update" in text and "central_update" in text
+
+
+def test_report_skips_update_cost_without_group_updates(tmp_path):
+    write_synthetic_run(tmp_path / "ind", "individual", 2, 0, scenario="s1_diverse")
+    files = write_report([tmp_path], tmp_path / "out")
+    assert not (tmp_path / "out" / "update_cost_s1_diverse.png").exists()
+    assert "update_cost_s1_diverse.png` not drawn" in (tmp_path / "out" / "summary.md").read_text()
+    assert (tmp_path / "out" / "learning_curves_s1_diverse_n2.png") in files
+
+
+def test_cli_report_ok_and_fleet_size_filter(tmp_path, capsys):
+    root = _sweep(tmp_path)
+    assert report_main([str(root), "--out", str(tmp_path / "o"), "--fleet-size", "3"]) == 0
+    assert (tmp_path / "o" / "learning_curves_s2_suburban_n3.png").exists()
+    assert not (tmp_path / "o" / "learning_curves_s2_suburban_n1.png").exists()
+    assert "wrote" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("case", ["missing", "empty_dir", "empty_table", "bad_columns"])
+def test_cli_report_rejects_unusable_input(tmp_path, capsys, case):
+    target = tmp_path / "runs"
+    if case != "missing":
+        target.mkdir()
+    if case == "empty_table":
+        pd.DataFrame({c: pd.Series(dtype="float64") for c in REQUIRED_METRIC_COLUMNS}).to_parquet(
+            target / "metrics.parquet")
+    if case == "bad_columns":
+        pd.DataFrame({"x": [1]}).to_parquet(target / "metrics.parquet")
+    assert report_main([str(target), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fleet-ray-report: ")
+    assert str(target) in err or "metrics.parquet" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_module_entry_point_exit_code(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "fleet_ray.report", str(tmp_path / "nope")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "RUN_DIR=" in proc.stderr and "nope" in proc.stderr
