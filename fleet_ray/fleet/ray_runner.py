@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -130,9 +131,13 @@ class CoordinatorWorker:
 
 
 def run_ray(cfg: RunConfig, run_dir: Path, init_policy: dict, spaces: tuple, routes_done: dict[int, int],
-            on_route: Callable, on_coordinator: Callable, progress: Callable[[], None] | None = None) -> int:
-    """Drive the fleet on Ray until every vehicle has done cfg.fleet.num_routes; returns restarts."""
+            on_route: Callable, on_coordinator: Callable) -> dict[str, float]:
+    """Drive the fleet on Ray until every vehicle has done cfg.fleet.num_routes.
+
+    Returns {"actor_restarts", "startup_s" (runtime + actors up), "loop_s" (training loop)}.
+    """
     rc = cfg.ray
+    t0 = time.perf_counter()
     started = init_ray(rc)
     try:
         coordinator = None
@@ -145,6 +150,8 @@ def run_ray(cfg: RunConfig, run_dir: Path, init_policy: dict, spaces: tuple, rou
         policy_ref = ray.put(init_policy)
         actors = {i: actor_cls.remote(i, cfg, policy_ref, str(run_dir / "checkpoints" / f"vehicle_{i}"), coordinator)
                   for i in range(cfg.fleet.size)}
+        ray.get([a.routes_done.remote() for a in actors.values()])  # every actor constructed
+        t_loop = time.perf_counter()
         pending = {actors[i].run_route.remote(): i for i in actors if routes_done.get(i, 0) < cfg.fleet.num_routes}
         update_ref = coordinator.update.remote(1.0) if coordinator is not None else None
         restarts = 0
@@ -168,13 +175,11 @@ def run_ray(cfg: RunConfig, run_dir: Path, init_policy: dict, spaces: tuple, rou
                     pending[actors[vid].run_route.remote()] = vid
                     continue
                 on_route(row, outs)
-                if progress:
-                    progress()
                 if row["route_idx"] + 1 < cfg.fleet.num_routes:
                     pending[actors[vid].run_route.remote()] = vid
         if update_ref is not None:
             on_coordinator(ray.get(update_ref))
-        return restarts
+        return {"actor_restarts": restarts, "startup_s": t_loop - t0, "loop_s": time.perf_counter() - t_loop}
     finally:
         if started:
             ray.shutdown()

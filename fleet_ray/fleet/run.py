@@ -61,7 +61,7 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
     total = cfg.fleet.size * cfg.fleet.num_routes
     bar = tqdm(total=total, initial=sum(min(d, cfg.fleet.num_routes) for d in done.values()), unit="route",
                desc=f"{cfg.algo} N={cfg.fleet.size}", disable=quiet, dynamic_ncols=True)
-    restarts = 0
+    ray_stats: dict[str, float] = {"actor_restarts": 0}
 
     def on_route(row, segments):
         outputs.on_route(row, segments)
@@ -83,10 +83,10 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
         else:
             from fleet_ray.fleet.ray_runner import run_ray  # Ray stays at the edge
 
-            restarts = run_ray(cfg, run_dir, init, spaces, done, on_route, outputs.on_coordinator)
+            ray_stats = run_ray(cfg, run_dir, init, spaces, done, on_route, outputs.on_coordinator)
     finally:
         bar.close()
-    summary = outputs.finish({"actor_restarts": restarts, "bc": {k: v for k, v in bc_report.items()
+    summary = outputs.finish({**ray_stats, "bc": {k: v for k, v in bc_report.items()
                                                                    if isinstance(v, (int, float, str))}})
     if not quiet:
         print(summary_table(summary))
