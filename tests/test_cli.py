@@ -1,0 +1,170 @@
+"""The entry point: typed config handed to the fleet, Hydra's run folder, multirun; then real
+`smoke` runs of every scenario through `python -m fleet_ray.train` and the report on their outputs."""
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+import fleet_ray.train as train
+from fleet_ray.config import RunConfig
+from fleet_ray.routes.config import SCENARIOS
+from fleet_ray.validation import ConfigError
+
+REPO = Path(train.CONF_DIR).parent
+
+
+def _run_main(monkeypatch, argv: list[str]) -> None:
+    monkeypatch.setattr(sys, "argv", ["fleet-ray-train", *argv])
+    try:
+        train.main()
+    except SystemExit as exc:  # Hydra exits 0 after a successful multirun on some paths
+        if exc.code not in (0, None):
+            raise
+
+
+@pytest.fixture
+def fake_fleet(monkeypatch):
+    """Replace fleet_ray.fleet.run.run with a recorder that writes a summary.json."""
+    calls: list[tuple[RunConfig, Path]] = []
+
+    def fake_run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict:
+        calls.append((cfg, Path(run_dir)))
+        summary = {"run_id": Path(run_dir).name, "scheme": cfg.algo, "fleet_size": cfg.fleet.size}
+        (Path(run_dir) / "summary.json").write_text(json.dumps(summary))
+        return summary
+
+    class _Module:
+        run = staticmethod(fake_run)
+
+    real_import = importlib.import_module
+    monkeypatch.setattr(train.importlib, "import_module",
+                        lambda name, *a: _Module if name == "fleet_ray.fleet.run" else real_import(name, *a))
+    return calls
+
+
+def test_main_passes_typed_config_and_hydra_run_dir(monkeypatch, tmp_path, fake_fleet):
+    run_dir = tmp_path / "one"
+    _run_main(monkeypatch, ["preset=smoke", "algo=impala", "fleet.size=3", f"hydra.run.dir={run_dir}"])
+    (cfg, got_dir), = fake_fleet
+    assert isinstance(cfg, RunConfig) and type(cfg.fleet).__name__ == "FleetConfig"
+    assert (cfg.algo, cfg.fleet.size, cfg.agent.hidden_sizes) == ("impala", 3, [32, 32])
+    assert got_dir == run_dir
+    assert (run_dir / ".hydra" / "config.yaml").exists() and (run_dir / "summary.json").exists()
+
+
+def test_multirun_gives_every_job_its_own_folder(monkeypatch, tmp_path, fake_fleet):
+    sweep = tmp_path / "sweep"
+    _run_main(monkeypatch, ["-m", "preset=smoke", "fleet.size=1,2", "algo=individual,shared", "seed=0,1",
+                            f"hydra.sweep.dir={sweep}"])
+    assert len(fake_fleet) == 8
+    combos = {(c.fleet.size, c.algo, c.seed) for c, _ in fake_fleet}
+    assert combos == {(n, a, s) for n in (1, 2) for a in ("individual", "shared") for s in (0, 1)}
+    dirs = {d for _, d in fake_fleet}
+    assert len(dirs) == 8 and all(d.parent == sweep for d in dirs)
+    for cfg, d in fake_fleet:
+        assert d.name.endswith(f"_{cfg.algo}_n{cfg.fleet.size}_s{cfg.seed}")
+        assert (d / ".hydra" / "overrides.yaml").exists()
+
+
+def test_fleet_config_error_is_a_clean_exit(monkeypatch, tmp_path, capsys):
+    def refusing_run(cfg, run_dir, quiet=False):
+        raise ConfigError(f"run_dir={str(run_dir)!r}: expected a fresh folder")
+
+    class _Module:
+        run = staticmethod(refusing_run)
+
+    real_import = importlib.import_module
+    monkeypatch.setattr(train.importlib, "import_module",
+                        lambda name, *a: _Module if name == "fleet_ray.fleet.run" else real_import(name, *a))
+    monkeypatch.setattr(sys, "argv", ["fleet-ray-train", "preset=smoke", f"hydra.run.dir={tmp_path / 'r'}"])
+    with pytest.raises(SystemExit) as exc:
+        train.main()
+    assert exc.value.code == 2
+    assert "expected a fresh folder" in capsys.readouterr().err
+
+
+# --- end to end: the real fleet through the entry point (subprocesses) -------------------------
+
+def _train(args: list[str], cwd: Path, bc_cache: Path, timeout: int = 240) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.run([sys.executable, "-m", "fleet_ray.train", "preset=smoke", f"bc_cache_dir={bc_cache}",
+                           *args], capture_output=True, text=True, timeout=timeout, env=env, cwd=cwd)
+    assert proc.returncode == 0, f"{args}\nstdout:\n{proc.stdout[-3000:]}\nstderr:\n{proc.stderr[-5000:]}"
+    return proc
+
+
+def check_run_dir(run_dir: Path, scheme: str, scenario: str, fleet_size: int, num_routes: int) -> None:
+    """A finished run folder as docs/outputs.md describes it."""
+    for name in ("metrics.parquet", "timings.parquet", "summary.json", ".hydra/config.yaml"):
+        assert (run_dir / name).exists(), f"{run_dir} lacks {name}"
+    assert any((run_dir / "tb").rglob("events.out.tfevents.*"))
+    assert (run_dir / "checkpoints").is_dir()
+    m = pd.read_parquet(run_dir / "metrics.parquet")
+    assert len(m) == fleet_size * num_routes
+    assert set(m["scheme"]) == {scheme} and set(m["scenario"]) == {scenario}
+    assert sorted(m["vehicle"].unique()) == list(range(fleet_size))
+    assert sorted(m["route_idx"].unique()) == list(range(num_routes))
+    assert m[["reward_per_step", "mpg", "accel_rmse", "shifts_per_km"]].notna().all().all()
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert (s["scheme"], s["scenario"], s["fleet_size"], s["rows"]) == (scheme, scenario, fleet_size, len(m))
+    assert set(s["final"]["reward_per_step"]) == {"mean", "min", "max"}
+
+
+@pytest.fixture(scope="module")
+def smoke_runs(tmp_path_factory):
+    """One smoke run per scenario (s2 on embedded local Ray, the rest serial) and a two-size multirun."""
+    root = tmp_path_factory.mktemp("e2e")
+    bc = root / "bc_cache"
+    runs = {}
+    for scen in SCENARIOS:
+        ray_mode = "local" if scen == "s2_suburban" else "serial"
+        run_dir = root / "runs" / scen
+        _train([f"scenario={scen}", f"ray={ray_mode}", f"hydra.run.dir={run_dir}"], root, bc)
+        runs[scen] = run_dir
+    sweep = root / "sweep"
+    _train(["-m", "ray=serial", "algo=individual", "fleet.size=1,2", f"hydra.sweep.dir={sweep}"], root, bc)
+    return root, runs, sweep
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+def test_smoke_run_of_every_scenario(smoke_runs):
+    _, runs, _ = smoke_runs
+    for scen, run_dir in runs.items():
+        size = 3 if scen == "s3_adaptation" else 2
+        check_run_dir(run_dir, "shared", scen, size, 2)
+
+
+@pytest.mark.slow
+def test_multirun_over_two_fleet_sizes(smoke_runs):
+    _, _, sweep = smoke_runs
+    jobs = sorted(p for p in sweep.iterdir() if p.is_dir())
+    assert [j.name for j in jobs] == ["0_individual_n1_s0", "1_individual_n2_s0"]
+    for job, size in zip(jobs, (1, 2)):
+        check_run_dir(job, "individual", "s2_suburban", size, 2)
+
+
+@pytest.mark.slow
+def test_report_on_real_run_outputs(smoke_runs, tmp_path):
+    root, _, _ = smoke_runs
+    out = tmp_path / "report"
+    proc = subprocess.run([sys.executable, "-m", "fleet_ray.report", str(root / "runs"), str(root / "sweep"),
+                           "--out", str(out)], capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    pngs = {p.name for p in out.glob("*.png")}
+    for scen in SCENARIOS:
+        size = 3 if scen == "s3_adaptation" else 2
+        assert {f"learning_curves_{scen}_n{size}.png", f"distributions_{scen}_n{size}.png",
+                f"reward_vs_fleet_size_{scen}.png", f"update_cost_{scen}.png"} <= pngs
+    assert "learning_curves_s2_suburban_n1.png" in pngs  # from the multirun
+    assert all((out / p).stat().st_size > 1000 for p in pngs)
+    text = (out / "summary.md").read_text()
+    assert all(f"({p})" in text for p in pngs)
+    assert "group_update" in text

@@ -1,0 +1,136 @@
+"""The Hydra config tree: every group composes into a valid RunConfig; bad overrides fail at start-up."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException, MissingConfigException
+from omegaconf.errors import ConfigAttributeError, ValidationError
+
+import fleet_ray.train as train
+from fleet_ray.config import SCHEMES, RunConfig
+from fleet_ray.routes.config import SCENARIOS
+from fleet_ray.validation import ConfigError
+
+CONF = Path(train.CONF_DIR)
+GROUPS = ("scenario", "algo", "agent", "sharing", "fleet", "ray", "preset")
+
+
+def _options(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+def _compose(*overrides: str) -> RunConfig:
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return train.to_run_config(compose("config", overrides=list(overrides)))
+
+
+def test_groups_cover_the_schemes_scenarios_and_presets():
+    assert _options("algo") == sorted(SCHEMES)
+    assert _options("scenario") == sorted(SCENARIOS)
+    assert _options("preset") == ["paper", "quick", "smoke"]
+    assert _options("ray") == ["cluster", "local", "serial"]
+
+
+@pytest.mark.parametrize("group,option", [(g, o) for g in GROUPS for o in _options(g)])
+def test_every_group_option_composes(group, option):
+    cfg = _compose(f"{group}={option}")
+    assert isinstance(cfg, RunConfig)
+    if group == "algo":
+        assert cfg.algo == option
+    if group == "scenario":
+        assert cfg.scenario.name == option
+    if group == "ray":
+        assert cfg.ray.mode == option
+
+
+@pytest.mark.parametrize("preset", ["smoke", "quick", "paper"])
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_every_preset_composes_with_every_scenario_and_scheme(preset, scenario):
+    for algo in SCHEMES:
+        cfg = _compose(f"preset={preset}", f"scenario={scenario}", f"algo={algo}")
+        assert (cfg.scenario.name, cfg.algo) == (scenario, algo)
+
+
+def test_defaults_are_a_short_shared_run_on_local_ray():
+    cfg = _compose()
+    assert (cfg.algo, cfg.ray.mode, cfg.scenario.name) == ("shared", "local", "s2_suburban")
+    steps = cfg.fleet.size * cfg.fleet.num_routes * cfg.scenario.route_length_s / cfg.env.dt
+    assert steps <= 50_000  # simulated training steps of the whole fleet
+
+
+def test_smoke_preset_is_tiny():
+    cfg = _compose("preset=smoke")
+    assert cfg.agent.hidden_sizes == [32, 32] and cfg.agent.batch_size == 64 and cfg.agent.num_batches == 2
+    assert cfg.agent.num_action_samples == 4 and cfg.sharing.num_action_samples == 4
+    assert cfg.sharing.regression_iterations == 10 and cfg.sharing.states_per_agent == 64
+    assert (cfg.fleet.size, cfg.fleet.num_routes) == (2, 2)
+    assert 200 <= cfg.scenario.route_length_s <= 400 and 100 <= cfg.fleet.update_interval_s <= 200
+    assert _compose("preset=smoke", "scenario=s3_adaptation").fleet.size == 3  # one vehicle per route type
+
+
+def test_quick_preset_scenario2_has_five_vehicles():
+    cfg = _compose("preset=quick", "scenario=s2_suburban", "algo=shared")
+    assert cfg.fleet.size == 5
+    assert cfg.scenario.route_length_s < 10000.0 and cfg.agent.hidden_sizes != [256, 256, 256]
+
+
+def test_paper_preset_is_appendix_b():
+    cfg = _compose("preset=paper")
+    a, s = cfg.agent, cfg.sharing
+    assert a.hidden_sizes == [256, 256, 256]
+    assert (a.batch_size, a.num_batches, a.num_action_samples) == (3072, 20, 30)
+    assert (a.actor_lr, a.critic_lr, a.retrace_steps, a.gamma, a.retrace_lambda) == (1e-4, 5e-4, 6, 0.99, 1.0)
+    assert (a.epsilon_mean, a.epsilon_stddev, a.epsilon_discrete) == (0.1, 0.001, 0.1)
+    assert (a.tau_critic, a.tau_actor, a.group_kl_discrete, a.group_kl_continuous) == (0.01, 0.95, 0.6, 0.8)
+    assert a.replay_capacity == 300_000
+    assert (s.regression_iterations, s.group_lr, s.beta, s.states_per_agent) == (300, 5e-4, 0.8, 3072)
+    assert (cfg.scenario.route_length_s, cfg.fleet.update_interval_s, cfg.fleet.num_routes) == (10000.0, 2500.0, 100)
+    s3 = _compose("preset=paper", "scenario=s3_adaptation")
+    assert (s3.fleet.size, s3.fleet.num_routes) == (15, 60)
+
+
+def test_command_line_beats_presets():
+    cfg = _compose("preset=paper", "scenario=s3_adaptation", "fleet.size=7", "agent.hidden_sizes=[8]")
+    assert cfg.fleet.size == 7 and cfg.agent.hidden_sizes == [8]
+
+
+def test_bad_values_raise_typed_errors_in_process():
+    with pytest.raises(MissingConfigException):
+        _compose("algo=foo")
+    with pytest.raises(ConfigCompositionException) as e:
+        _compose("fleet.sise=2")
+    assert isinstance(e.value.__cause__, ConfigAttributeError) and "sise" in str(e.value.__cause__)
+    with pytest.raises(ConfigCompositionException) as e:
+        _compose("fleet.size=two")
+    assert isinstance(e.value.__cause__, ValidationError)
+    with pytest.raises(ConfigError, match=r"fleet\.size=-1"):
+        _compose("fleet.size=-1")
+    with pytest.raises(ConfigError, match=r"ray\.address"):
+        _compose("ray=cluster", "ray.address=")
+
+
+@pytest.mark.parametrize("override,expected", [
+    ("algo=foo", "algo/foo"),
+    ("fleet.size=-1", "fleet.size=-1"),
+    ("fleet.sise=2", "sise"),
+    ("agent.batch_size=lots", "agent.batch_size"),
+    ("scenario.name=mars", "scenario.name='mars'"),
+    ("preset=huge", "preset/huge"),
+])
+def test_bad_override_exits_nonzero_naming_it_and_writes_no_outputs(tmp_path, override, expected):
+    run_dir = tmp_path / "run"
+    env = dict(os.environ, HYDRA_FULL_ERROR="0")
+    proc = subprocess.run([sys.executable, "-m", "fleet_ray.train", override, f"hydra.run.dir={run_dir}"],
+                          capture_output=True, text=True, timeout=120, env=env, cwd=tmp_path)
+    assert proc.returncode != 0
+    assert expected in proc.stderr
+    assert "Traceback" not in proc.stderr
+    left = sorted(p.name for p in run_dir.iterdir()) if run_dir.exists() else []
+    assert set(left) <= {".hydra", "train.log"}  # only Hydra's own files
+    if (run_dir / "train.log").exists():
+        assert (run_dir / "train.log").stat().st_size == 0
