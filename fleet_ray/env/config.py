@@ -37,6 +37,24 @@ class EnvConfig:
     speed_noise_std: float = 0.5  # m/s, noise on the lead vehicle's speed profile (training only)
     use_grade: bool = False  # paper leaves grade out; real cycles carry it
     reward: RewardWeights = field(default_factory=RewardWeights)
+    # Vehicle (paper Table 1); engine and gearbox data live in fleet_ray/env/powertrain.py
+    frontal_area_m2: float = 7.71
+    drag_coefficient: float = 0.8
+    rolling_coefficient: float = 0.015
+    wheel_radius_m: float = 0.498
+    final_drive_ratio: float = 2.64
+    driveline_efficiency: float = 0.937  # paper's final-drive efficiency, used for the whole driveline
+    max_wheel_torque_nm: float = 18000.0  # T_t,max: the action bound, both signs
+    air_density: float = 1.2  # kg/m^3
+    # Driver: Intelligent Driver Model (Treiber et al. 2000); b and delta from paper Table 1
+    idm_max_accel: float = 1.0  # a [m/s^2], see docs/simulator.md
+    idm_comfort_decel: float = 3.0  # b [m/s^2]
+    idm_delta: float = 4.0
+    idm_desired_speed_mps: float = 30.0  # v0: above every truck cycle's top speed (85 km/h)
+    speed_noise_corr_s: float = 20.0  # correlation time of the lead-speed noise (training only)
+    # Reward normalisers and episode end
+    max_accel_error: float = 3.0  # Delta A_max [m/s^2], paper Table 1 "A_max"
+    collision_penalty: float = 300.0  # subtracted once on collision (> |worst step reward| / (1 - gamma))
 
     def __post_init__(self) -> None:
         require_range("env.dt", self.dt, 0.05, 2.0)
@@ -46,3 +64,18 @@ class EnvConfig:
         require_interval("env.s0_range_m", self.s0_range_m, 0.5, 50.0)
         require(self.speed_noise_std >= 0, "env.speed_noise_std", self.speed_noise_std, "a number >= 0")
         require_positive("env.dt", self.dt)
+        require_range("env.frontal_area_m2", self.frontal_area_m2, 1.0, 20.0)
+        require_range("env.drag_coefficient", self.drag_coefficient, 0.1, 2.0)
+        require_range("env.rolling_coefficient", self.rolling_coefficient, 0.001, 0.05)
+        require_range("env.wheel_radius_m", self.wheel_radius_m, 0.2, 1.0)
+        require_range("env.final_drive_ratio", self.final_drive_ratio, 1.0, 8.0)
+        require_range("env.driveline_efficiency", self.driveline_efficiency, 0.5, 1.0)
+        require_range("env.max_wheel_torque_nm", self.max_wheel_torque_nm, 1000.0, 100000.0)
+        require_range("env.air_density", self.air_density, 0.5, 1.5)
+        require_range("env.idm_max_accel", self.idm_max_accel, 0.1, 5.0)
+        require_range("env.idm_comfort_decel", self.idm_comfort_decel, 0.1, 10.0)
+        require_range("env.idm_delta", self.idm_delta, 1.0, 10.0)
+        require_range("env.idm_desired_speed_mps", self.idm_desired_speed_mps, 5.0, 45.0)
+        require_positive("env.speed_noise_corr_s", self.speed_noise_corr_s)
+        require_positive("env.max_accel_error", self.max_accel_error)
+        require(self.collision_penalty >= 0, "env.collision_penalty", self.collision_penalty, "a number >= 0")

@@ -1,0 +1,69 @@
+"""The rule-based "OEM" controller: a table-based shift schedule plus torque tracking of A_des.
+
+It acts from the observation the agent gets ([V, A, A_des, gear, A_des(t-1), gear(t-1)]) and is
+memoryless, so a policy network can clone it (the initial policy of every learner).
+
+- Shift schedule: up- and downshift engine speeds per gear, interpolated on the driver's demand
+  (0 = cruising/braking, 1 = demand at the IDM's maximum acceleration): upshift at 1,350 -> 1,750
+  rpm, downshift at 950 -> 1,150 rpm. An upshift is only taken if the engine stays 100 rpm above
+  the downshift line in the next gear (no hunting).
+- Torque: feed-forward of the road load and of A_des on a nominal mass (the evaluation mass for
+  traction, the heaviest mass of the range for braking, so a light truck over-brakes, never a heavy
+  one under-brakes), plus a proportional correction of the last step's tracking error.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from fleet_ray.env import powertrain as pt
+from fleet_ray.env.config import EnvConfig
+
+UPSHIFT_RPM = (1350.0, 1750.0)  # at demand 0 and 1
+DOWNSHIFT_RPM = (950.0, 1150.0)
+HUNT_MARGIN_RPM = 100.0
+FEEDBACK_GAIN = 0.25  # fraction of the last step's acceleration error added to the demand
+
+
+class OEMController:
+    """policy(obs) -> env action: (np.array([wheel_torque_nm], float32), gear change index 0/1/2)."""
+
+    def __init__(self, config: EnvConfig | None = None):
+        c = config if config is not None else EnvConfig()
+        self.config = c
+        ratios = (0.0,) + tuple(r * c.final_drive_ratio for r in pt.GEAR_RATIOS)
+        self._rpm_per_mps = tuple(r / c.wheel_radius_m / pt.RPM_TO_RADPS for r in ratios)
+        r2 = c.wheel_radius_m ** 2
+        rot = tuple((pt.WHEEL_INERTIA + pt.ENGINE_INERTIA * r * r) / r2 for r in ratios)
+        self._m_drive = tuple(c.eval_mass_kg + m for m in rot)
+        self._m_brake = tuple(c.mass_range_kg[1] + m for m in rot)
+        self._f_roll = c.eval_mass_kg * pt.G * c.rolling_coefficient
+        self._aero = 0.5 * c.air_density * c.drag_coefficient * c.frontal_area_m2
+        self._t_max = float(c.max_wheel_torque_nm)
+
+    def gear_change(self, speed: float, demand_mps2: float, gear: int) -> int:
+        """-1, 0 or +1 from the shift table."""
+        d = min(max(demand_mps2 / self.config.idm_max_accel, 0.0), 1.0)
+        up = UPSHIFT_RPM[0] + d * (UPSHIFT_RPM[1] - UPSHIFT_RPM[0])
+        down = DOWNSHIFT_RPM[0] + d * (DOWNSHIFT_RPM[1] - DOWNSHIFT_RPM[0])
+        rpm = speed * self._rpm_per_mps[gear]
+        if gear > 1 and rpm < down:
+            return -1
+        if gear < pt.N_GEARS and rpm > up and speed * self._rpm_per_mps[gear + 1] > down + HUNT_MARGIN_RPM:
+            return 1
+        return 0
+
+    def wheel_torque(self, speed: float, accel: float, demand: float, demand_prev: float, gear: int) -> float:
+        """Feed-forward road load + nominal-mass demand, with feedback on the last tracking error."""
+        target = demand + FEEDBACK_GAIN * (demand_prev - accel)
+        mass = self._m_drive[gear] if target >= 0.0 else self._m_brake[gear]
+        force = mass * target + (self._f_roll + self._aero * speed * speed if speed > 0.05 else 0.0)
+        torque = force * self.config.wheel_radius_m
+        return min(max(torque, -self._t_max), self._t_max)
+
+    def act(self, obs) -> tuple[np.ndarray, int]:
+        speed, accel, demand, gear, demand_prev = (float(x) for x in obs[:5])
+        g = int(round(gear))
+        torque = self.wheel_torque(speed, accel, demand, demand_prev, g)
+        return np.array([torque], dtype=np.float32), self.gear_change(speed, demand, g) + 1
+
+    __call__ = act
