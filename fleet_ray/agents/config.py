@@ -40,6 +40,8 @@ class MPOConfig:
     min_replay_size: int = 256
     grad_clip_norm: float = 40.0
     device: str = "cpu"
+    # "bfloat16": the M-sample target-critic pass (the dominant cost) runs under autocast (AMX / tensor cores).
+    sample_eval_dtype: str = "float32"
     torch_threads: int = 1
 
     def __post_init__(self) -> None:
@@ -67,5 +69,7 @@ class MPOConfig:
                 f">= retrace_steps ({self.retrace_steps})")
         require(self.batch_size >= self.retrace_steps, "agent.batch_size", self.batch_size,
                 f">= retrace_steps ({self.retrace_steps})")
+        require(self.sample_eval_dtype in ("float32", "bfloat16"), "agent.sample_eval_dtype",
+                self.sample_eval_dtype, "'float32' or 'bfloat16'")
         require(self.device == "cpu" or self.device.startswith("cuda"), "agent.device", self.device,
                 "'cpu' or 'cuda[:N]'")

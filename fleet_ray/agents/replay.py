@@ -48,18 +48,19 @@ class ReplayBuffer:
             return
         arrays = {k: np.asarray(batch[k], dtype=self.data[k].dtype).reshape((n,) + self.data[k].shape[1:])
                   for k in KEYS}
-        if n > self.capacity:  # only the newest fit
-            arrays = {k: v[-self.capacity:] for k, v in arrays.items()}
+        skip = max(n - self.capacity, 0)  # only the newest `capacity` fit
+        if skip:
+            arrays = {k: v[skip:] for k, v in arrays.items()}
             n = self.capacity
         if self.size and not np.array_equal(self.data["next_obs"][self.newest], arrays["obs"][0]):
             self.brk[self.newest] = True
         brk = np.zeros(n, bool)
         brk[:-1] = np.any(arrays["next_obs"][:-1] != arrays["obs"][1:], axis=1)
-        idx = (self.total + np.arange(n)) % self.capacity
+        idx = (self.total + skip + np.arange(n)) % self.capacity
         for k, v in arrays.items():
             self.data[k][idx] = v
         self.brk[idx] = brk
-        self.total += n
+        self.total += n + skip
         self.size = min(self.size + n, self.capacity)
 
     def add(self, obs, a_cont, a_disc: int, reward: float, next_obs, terminated: bool, truncated: bool,
