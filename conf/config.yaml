@@ -28,8 +28,10 @@ bc_epochs: 10
 hydra:
   job:
     chdir: false
+  # Run folders go under $FLEET_RAY_OUTPUTS (default: the current folder): set it on a cluster so
+  # the outputs outlive the job's working-dir copy (launch/submit.sh does).
   run:
-    dir: outputs/${now:%Y-%m-%d_%H-%M-%S}_${scenario.name}_${algo}_n${fleet.size}_s${seed}
+    dir: ${oc.env:FLEET_RAY_OUTPUTS,.}/outputs/${now:%Y-%m-%d_%H-%M-%S}_${scenario.name}_${algo}_n${fleet.size}_s${seed}
   sweep:
-    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}_${scenario.name}
+    dir: ${oc.env:FLEET_RAY_OUTPUTS,.}/multirun/${now:%Y-%m-%d_%H-%M-%S}_${scenario.name}
     subdir: ${hydra.job.num}_${algo}_n${fleet.size}_s${seed}

@@ -1,5 +1,5 @@
 """A real Ray cluster on loopback (token auth on), the smoke job submitted with `ray job submit
---working-dir`, waited for to SUCCEEDED, its run folder checked, the cluster stopped.
+--working-dir` (through launch/submit.sh), waited for to SUCCEEDED, its run folder checked, the cluster stopped.
 
 The head runs `ray start --head --block` in its own session and is stopped by signalling that
 session's processes: `ray stop --force` would kill every Ray process on the host, other users'
@@ -22,9 +22,6 @@ from pathlib import Path
 import pytest
 
 from test_cli import REPO, check_run_dir
-
-EXCLUDES = [".git", ".venv", "outputs", "multirun", "**/__pycache__", "*.egg-info", ".pytest_cache"]
-
 
 def _free_ports(n: int) -> list[int]:
     socks = [socket.socket() for _ in range(n)]
@@ -74,7 +71,7 @@ def ray_cluster():
     temp = Path(tempfile.mkdtemp(prefix="frjob"))  # short: Ray's socket paths must stay < 108 bytes
     gcs, dash, client, agent = _free_ports(4)
     env = dict(os.environ, RAY_AUTH_MODE="token", RAY_AUTH_TOKEN=secrets.token_hex(16),
-               RAY_USAGE_STATS_ENABLED="0")
+               RAY_USAGE_STATS_ENABLED="0", PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
     log = open(temp / "head.log", "w")
     head = subprocess.Popen(
         [_ray_cli(), "start", "--head", "--block", f"--port={gcs}", "--node-ip-address=127.0.0.1",
@@ -117,12 +114,12 @@ def test_submit_smoke_job_to_a_token_auth_cluster(ray_cluster, tmp_path):
 
     run_dir = tmp_path / "job_run"
     sub_id = f"fleet-smoke-{secrets.token_hex(3)}"
-    entry = (f"{sys.executable} -m fleet_ray.train preset=smoke ray=cluster ray.address={gcs} "
-             f"hydra.run.dir={run_dir} bc_cache_dir={tmp_path / 'bc'}")
     sub = subprocess.run(
-        [_ray_cli(), "job", "submit", "--address", url, "--submission-id", sub_id, "--no-wait",
-         "--working-dir", str(REPO), "--runtime-env-json", json.dumps({"excludes": EXCLUDES}), "--", *entry.split()],
-        env=env, capture_output=True, text=True, timeout=120)
+        ["bash", str(REPO / "launch" / "submit.sh"), f"ray.address={gcs}", f"hydra.run.dir={run_dir}",
+         f"bc_cache_dir={tmp_path / 'bc'}"],
+        env=dict(env, RAY_DASHBOARD=url, PRESET="smoke", FLEET_RAY_OUTPUTS=str(tmp_path / "outputs"),
+                 SUBMIT_ARGS=f"--no-wait --submission-id {sub_id}"),
+        capture_output=True, text=True, timeout=120)
     assert sub.returncode == 0, sub.stdout[-2000:] + sub.stderr[-2000:]
 
     status, deadline = "", time.time() + 240
@@ -136,3 +133,19 @@ def test_submit_smoke_job_to_a_token_auth_cluster(ray_cluster, tmp_path):
     assert status == "SUCCEEDED", f"job status {status or 'timeout'}; logs:\n{logs[-4000:]}"
     check_run_dir(run_dir, "shared", "s2_suburban", 2, 2)
     assert "fleet_ray run" in logs  # the summary table the entry point prints
+
+
+def test_launch_files_are_well_formed():
+    import jsonschema
+    import ray
+    import yaml
+
+    schema = json.loads((Path(ray.__file__).parent / "autoscaler" / "ray-schema.json").read_text())
+    cluster = yaml.safe_load((REPO / "launch" / "cluster.yaml").read_text())
+    jsonschema.validate(cluster, schema)
+    assert "RAY_AUTH_MODE=token" in " ".join(cluster["head_start_ray_commands"] + cluster["worker_start_ray_commands"])
+    for script in ("submit.sh", "sweep_s2.sh"):
+        assert subprocess.run(["bash", "-n", str(REPO / "launch" / script)]).returncode == 0
+    for variant, base in (("cpu", "rayproject/ray:2.60.0-py311"), ("gpu", "rayproject/ray:2.60.0-py311-gpu")):
+        text = (REPO / "docker" / f"Dockerfile.{variant}").read_text()
+        assert f"FROM {base}\n" in text and "pip install --no-cache-dir -e ." in text
