@@ -2,8 +2,8 @@
 
 Files in `data/carculator/` (see SOURCE.md there): `{truck,bus,car}_speed.csv` [km/h] and
 `{truck,bus,car}_gradient.csv` at 1 Hz, `;`-separated, first column time. carculator applies
-`sin(gradient)` to the values, so they are radians; |grade| <= 0.076 in every cycle we ship, where
-radians and rise/run differ by < 0.3 %.
+`sin(gradient)` to the values, so they are radians; |grade| <= 0.076 in the truck cycles and
+<= 0.137 in the bus cycles (car cycles are flat), where radians and rise/run differ by < 0.7 %.
 
 Cleaning, applied at load time (documented in docs/routes.md):
 - the bus "Target speed, ..." columns are step-function set points, not driven traces: left out;
