@@ -13,13 +13,25 @@ class SharingConfig:
     group_lr: float = 5e-4
     states_per_agent: int = 3072  # B states each vehicle sends
     num_action_samples: int = 30  # M actions for V_i(s), paper Eq. (value)
-    minibatch_size: int = 0  # 0: every iteration uses the whole pooled batch
+    # States per regression iteration, drawn from the pooled N*B states (reshuffled each epoch);
+    # 0, or a size >= the pool, uses the whole pooled batch. Default = B: the per-iteration cost
+    # is that of one agent's batch whatever N is (evidence in docs/sharing.md).
+    minibatch_size: int = 3072
+    # Where the M actions of Eq. (value) come from: "uniform" over the action space (the paper's
+    # "sampled from the entire action space") or "policy" (a ~ pi_i, i.e. V^pi).
+    value_action_sampling: str = "uniform"
+    eval_chunk_rows: int = 16384  # rows per batched agent-network call (all N agents; cache-sized is fastest)
     device: str = "cpu"
     torch_threads: int = 1
 
     def __post_init__(self) -> None:
         require_positive("sharing.beta", self.beta)
         require_positive("sharing.group_lr", self.group_lr)
-        for name in ("regression_iterations", "states_per_agent", "num_action_samples", "torch_threads"):
+        for name in ("regression_iterations", "states_per_agent", "num_action_samples", "torch_threads",
+                     "eval_chunk_rows"):
             require(getattr(self, name) >= 1, f"sharing.{name}", getattr(self, name), "an integer >= 1")
         require(self.minibatch_size >= 0, "sharing.minibatch_size", self.minibatch_size, "an integer >= 0")
+        require(self.value_action_sampling in ("uniform", "policy"), "sharing.value_action_sampling",
+                self.value_action_sampling, "'uniform' or 'policy'")
+        require(self.device == "cpu" or self.device.startswith("cuda"), "sharing.device", self.device,
+                "'cpu' or 'cuda[:N]'")

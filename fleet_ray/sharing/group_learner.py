@@ -1,0 +1,219 @@
+"""The fleet coordinator's group-policy learner (paper Section 3.2, pseudocode right column).
+
+Per group update: stack the N agents' policy and critic weights, evaluate everything that
+depends only on them once (pi_i, Q_i(s, a_g), V_i(s), zeta, in batched passes over all agents),
+then fit the group PolicyNet with `regression_iterations` Adam steps on Eq. (regression). Agent
+i's cross-entropy terms are evaluated on agent i's own sampled states only, as in the paper.
+Each step uses a minibatch of `minibatch_size` states stratified over the agents (an unbiased
+estimate of Eq. (regression)), or the whole pool; see docs/sharing.md for the choice.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any, Mapping, Sequence
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet
+from fleet_ray.core import AgentContribution, GroupPolicy, state_dict_nbytes
+from fleet_ray.sharing.batched import AgentTargets, evaluate_agents, stack_state_dicts
+from fleet_ray.sharing.config import SharingConfig
+from fleet_ray.sharing.distill import (advantage_weights, categorical_cross_entropy, categorical_kl,
+                                       gaussian_cross_entropy, gaussian_kl, group_regression_loss,
+                                       log_advantage_weights)
+from fleet_ray.validation import require
+
+
+class _Pool:
+    """One update's regression data in the agents' [N, B_max] layout (short batches padded)."""
+
+    def __init__(self, states: torch.Tensor, mask: torch.Tensor, targets: AgentTargets, zeta: torch.Tensor):
+        self.n_agents, self.b_max = mask.shape
+        self.states, self.mask, self.zeta = states, mask, zeta
+        self.mean, self.std, self.logits = targets.mean, targets.std, targets.logits
+        self.probs = torch.softmax(self.logits, -1)
+        self.sizes = mask.sum(1)  # B_i
+        # zeta * B_max / B_i: a mean over the padded axis is then agent i's mean over its own states.
+        self.zeta_whole = zeta * (self.b_max / self.sizes.to(zeta.dtype))[:, None]
+        self.total = int(self.sizes.sum())
+
+    def rows(self, idx: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
+        """(states, mean, std, probs, zeta) of the whole pool (idx None) or of rows idx [N, k]."""
+        if idx is None:
+            return self.states, self.mean, self.std, self.probs, self.zeta_whole
+        take = lambda t: torch.gather(t, 1, idx[..., None].expand(-1, -1, t.shape[-1]))
+        return take(self.states), take(self.mean), take(self.std), take(self.probs), torch.gather(self.zeta, 1, idx)
+
+
+class _StratifiedSampler:
+    """Minibatches of k = minibatch_size // N states from every agent, each agent's states in a
+    reshuffled epoch order; the whole pool (None) when minibatch_size is 0 or covers the pool."""
+
+    def __init__(self, pool: _Pool, minibatch_size: int, generator: torch.Generator):
+        self.pool, self.gen = pool, generator
+        self.whole = minibatch_size == 0 or minibatch_size >= pool.total
+        self.k = pool.b_max if self.whole else max(1, minibatch_size // pool.n_agents)
+        self.rows_per_iteration = pool.total if self.whole else self.k * pool.n_agents
+        self.cursor, self.order = pool.b_max, None
+
+    def next(self) -> torch.Tensor | None:
+        if self.whole:
+            return None
+        p = self.pool
+        if self.cursor + self.k > p.b_max:  # new epoch: each agent's valid rows first, in random order
+            keys = torch.rand(p.mask.shape, generator=self.gen, device=p.mask.device).masked_fill(~p.mask, 2.0)
+            self.order, self.cursor = keys.argsort(1), 0
+        pos = (self.cursor + torch.arange(self.k, device=p.mask.device))[None, :] % p.sizes[:, None]
+        self.cursor += self.k
+        return torch.gather(self.order, 1, pos)
+
+
+class GroupPolicyLearner:
+    """Advantage-weighted regression of a group policy on the fleet's current agent policies."""
+
+    def __init__(self, obs_space: gym.spaces.Box, action_space: gym.Space, hidden: list[int],
+                 cfg: SharingConfig, seed: int = 0, initial_weights: Mapping[str, torch.Tensor] | None = None):
+        self.cfg = cfg
+        self.spec = ActionSpec.from_space(action_space)
+        self.obs_dim = int(np.prod(obs_space.shape))
+        self.device = torch.device(cfg.device)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.net = PolicyNet(obs_space, self.spec, list(hidden)).to(self.device)
+        # Architecture templates for functional_call over the stacked agent weights.
+        self._policy_template = PolicyNet(obs_space, self.spec, list(hidden)).to(self.device)
+        self._critic_template = CriticNet(obs_space, self.spec, list(hidden)).to(self.device)
+        if initial_weights is not None:
+            self.net.load_state_dict(dict(initial_weights))
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.group_lr)
+        self.generator = torch.Generator(device=self.device).manual_seed(int(seed))
+        self._version = 0
+
+    @property
+    def version(self) -> int:
+        return self._version
+
+    def group_policy(self) -> GroupPolicy:
+        """The current group policy (CPU tensors), stamped with its version."""
+        return GroupPolicy(self._version, {k: v.detach().cpu().clone() for k, v in self.net.state_dict().items()})
+
+    # -- one group update ------------------------------------------------------------------------
+    def update(self, contributions: Sequence[AgentContribution]) -> tuple[GroupPolicy, dict[str, float]]:
+        """Distil the contributions into a new group policy (version + 1) and diagnostics."""
+        require(len(contributions) >= 1, "contributions", len(contributions), "at least one AgentContribution")
+        times = dict.fromkeys(("t_batch_sampling_s", "t_agent_targets_s", "t_advantage_weights_s", "t_loss_s",
+                               "t_backward_s", "t_optimizer_step_s", "t_diagnostics_s"), 0.0)
+        t_start = tick = self._now()
+
+        states, mask = self._stack_states(contributions)
+        policies = stack_state_dicts([c.policy for c in contributions], self._policy_template, "policy", self.device)
+        critics = stack_state_dicts([c.critic for c in contributions], self._critic_template, "critic", self.device)
+        tick = self._lap(times, "t_batch_sampling_s", tick)
+
+        targets = evaluate_agents(self._policy_template, self._critic_template, policies, critics, states, self.spec,
+                                  self.cfg.value_action_sampling, self.cfg.num_action_samples, self.generator,
+                                  self.cfg.eval_chunk_rows)
+        tick = self._lap(times, "t_agent_targets_s", tick)
+        zeta = advantage_weights(targets.q_greedy, targets.v, self.cfg.beta, mask)
+        pool = _Pool(states, mask, targets, zeta)
+        tick = self._lap(times, "t_advantage_weights_s", tick)
+
+        sampler = _StratifiedSampler(pool, self.cfg.minibatch_size, self.generator)
+        for _ in range(self.cfg.regression_iterations):
+            idx = sampler.next()
+            tick = self._lap(times, "t_batch_sampling_s", tick)
+            loss = self._loss(pool, idx)
+            tick = self._lap(times, "t_loss_s", tick)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            tick = self._lap(times, "t_backward_s", tick)
+            self.optimizer.step()
+            tick = self._lap(times, "t_optimizer_step_s", tick)
+
+        diag = self._diagnostics(pool, contributions, targets, mask)
+        self._lap(times, "t_diagnostics_s", tick)
+        self._version += 1
+        group = self.group_policy()
+        received = [state_dict_nbytes(c.policy) + state_dict_nbytes(c.critic) + int(np.asarray(c.states).nbytes)
+                    for c in contributions]
+        diag.update(times)
+        diag.update(t_total_s=self._now() - t_start, n_agents=float(len(contributions)), pooled_states=float(pool.total),
+                    minibatch_size=float(sampler.rows_per_iteration), bytes_received=float(sum(received)),
+                    bytes_received_per_agent=float(np.mean(received)), bytes_sent=float(state_dict_nbytes(group.weights)),
+                    group_version=float(self._version))
+        return group, diag
+
+    def _loss(self, pool: _Pool, idx: torch.Tensor | None) -> torch.Tensor:
+        """Eq. (regression) on the whole pool, or its estimate on a per-agent stratified minibatch."""
+        states, mean, std, probs, zeta = pool.rows(idx)
+        n, k = zeta.shape
+        mu_g, sigma_g, logits_g = (t.reshape(n, k, -1) for t in self.net(states.reshape(n * k, -1)))
+        ce_d = categorical_cross_entropy(probs, logits_g)  # Eq. (reg_disc)
+        ce_c = gaussian_cross_entropy(mean, std, mu_g, sigma_g)  # Eq. (reg_cont)
+        return group_regression_loss(zeta, ce_d, ce_c)
+
+    def _stack_states(self, contributions: Sequence[AgentContribution]) -> tuple[torch.Tensor, torch.Tensor]:
+        """States [N, B_max, d] (short batches padded with their first state) and the valid mask."""
+        arrays = []
+        for i, c in enumerate(contributions):
+            s = np.asarray(c.states, dtype=np.float32)
+            require(s.ndim == 2 and s.shape[0] >= 1 and s.shape[1] == self.obs_dim, f"contributions[{i}].states.shape",
+                    s.shape, f"[B >= 1, {self.obs_dim}]")
+            require(bool(np.isfinite(s).all()), f"contributions[{i}].states", "non-finite values", "finite states")
+            arrays.append(s)
+        b_max = max(a.shape[0] for a in arrays)
+        states = np.stack([np.concatenate([a, np.repeat(a[:1], b_max - a.shape[0], 0)]) for a in arrays])
+        mask = np.stack([np.arange(b_max) < a.shape[0] for a in arrays])
+        return torch.as_tensor(states, device=self.device), torch.as_tensor(mask, device=self.device)
+
+    @torch.no_grad()
+    def _diagnostics(self, pool: _Pool, contributions: Sequence[AgentContribution], targets: AgentTargets,
+                     mask: torch.Tensor) -> dict[str, float]:
+        """Final whole-pool loss, KL(group || agent_i) and each agent's mean zeta."""
+        flat = pool.states.reshape(-1, pool.states.shape[-1])
+        step = self.cfg.eval_chunk_rows
+        outs = [self.net(flat[r:r + step]) for r in range(0, flat.shape[0], step)]
+        mu_g, sigma_g, logits_g = (torch.cat(parts, 0).reshape(*mask.shape, -1) for parts in zip(*outs))
+        ce_d = categorical_cross_entropy(pool.probs, logits_g)
+        ce_c = gaussian_cross_entropy(pool.mean, pool.std, mu_g, sigma_g)
+        final_loss = float(group_regression_loss(pool.zeta_whole, ce_d, ce_c))  # Eq. (regression), whole pool
+        kl = gaussian_kl(mu_g, sigma_g, pool.mean, pool.std)
+        if self.spec.n_disc:
+            kl = kl + categorical_kl(logits_g, pool.logits)
+        n, sizes = pool.n_agents, pool.sizes.double()
+        kl_agent = (kl.double() * mask).sum(1) / sizes
+        zeta_agent = (pool.zeta.double() * mask).sum(1) / sizes
+        adv = log_advantage_weights(targets.q_greedy, targets.v, self.cfg.beta)[mask] * self.cfg.beta
+        out: dict[str, Any] = {"final_loss": final_loss, "final_loss_per_agent": final_loss / n,
+                               "kl_group_agent_mean": float(kl_agent.mean()), "kl_group_agent_max": float(kl_agent.max()),
+                               "zeta_agent_min": float(zeta_agent.min()), "zeta_agent_max": float(zeta_agent.max()),
+                               "advantage_mean": float(adv.mean()), "advantage_std": float(adv.std(correction=0))}
+        for i, c in enumerate(contributions):
+            out[f"kl_group_agent_{c.vehicle_id}"] = float(kl_agent[i])
+            out[f"zeta_mean_{c.vehicle_id}"] = float(zeta_agent[i])
+        return out
+
+    # -- timing helpers ----------------------------------------------------------------------------
+    def _now(self) -> float:
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        return time.perf_counter()
+
+    def _lap(self, times: dict[str, float], key: str, since: float) -> float:
+        now = self._now()
+        times[key] += now - since
+        return now
+
+    # -- checkpoint ----------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Tensors, numbers, dicts and lists only (loadable with torch.load(weights_only=True))."""
+        return {"version": self._version, "net": {k: v.detach().cpu().clone() for k, v in self.net.state_dict().items()},
+                "optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.net.load_state_dict(state["net"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+        self._version = int(state["version"])

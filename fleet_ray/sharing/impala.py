@@ -1,0 +1,56 @@
+"""The IMPALA baseline's central learner: one MPO learner on the pooled experience of all vehicles.
+
+The same `MPOLearner` class as the vehicles', so the comparison isolates the sharing scheme. Its
+policy, stamped with a version, is what IMPALA vehicles act with (and are reset to after a route).
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import gymnasium as gym
+import numpy as np
+
+from fleet_ray.agents import MPOConfig, MPOLearner
+from fleet_ray.core import GroupPolicy
+
+
+class CentralLearner:
+    """`ingest` trajectories from any vehicle, `update` on the pool, publish `policy()`."""
+
+    def __init__(self, obs_space: gym.spaces.Box, action_space: gym.Space, cfg: MPOConfig, seed: int = 0,
+                 initial_weights: Mapping[str, Any] | None = None):
+        self.learner = MPOLearner(obs_space, action_space, cfg, seed)
+        if initial_weights is not None:
+            self.learner.load_policy_weights(initial_weights)
+        self._version = 0
+
+    @property
+    def version(self) -> int:
+        return self._version
+
+    def ingest(self, batch: Mapping[str, np.ndarray]) -> None:
+        """Add one vehicle's contiguous trajectory (MPOLearner.observe_batch format)."""
+        self.learner.observe_batch(batch)
+
+    def update(self) -> dict[str, float]:
+        """One MPO update on the pooled replay; a new policy version unless the update was skipped."""
+        diag = self.learner.update()
+        if not diag.get("skipped_update", 0.0):
+            self._version += 1
+        return {**diag, "policy_version": float(self._version)}
+
+    def policy(self) -> GroupPolicy:
+        return GroupPolicy(self._version, self.learner.policy_weights())
+
+    def state_dict(self, include_buffer: bool = True) -> dict[str, Any]:
+        """The MPO learner's state, the version and (by default) the pooled replay buffer."""
+        state: dict[str, Any] = {"learner": self.learner.state_dict(), "version": self._version}
+        if include_buffer:
+            state["buffer"] = self.learner.buffer.state_dict()
+        return state
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.learner.load_state_dict(state["learner"])
+        if "buffer" in state:
+            self.learner.buffer.load_state_dict(state["buffer"])
+        self._version = int(state["version"])

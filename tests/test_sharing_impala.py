@@ -1,0 +1,56 @@
+"""IMPALA central learner: one MPO learner on the pooled experience of all vehicles."""
+import io
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from fleet_ray.agents import MPOConfig, MPOLearner
+from fleet_ray.sharing.impala import CentralLearner
+
+OBS = gym.spaces.Box(-np.inf, np.inf, (6,), np.float32)
+ACT = gym.spaces.Tuple((gym.spaces.Box(-1.0, 1.0, (1,), np.float32), gym.spaces.Discrete(3)))
+CFG = dict(hidden_sizes=[16, 16], batch_size=24, num_batches=2, num_action_samples=3, min_replay_size=32,
+           replay_capacity=1000)
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def trajectory(n: int, seed: int) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    obs = rng.standard_normal((n + 1, 6)).astype(np.float32)
+    return {"obs": obs[:-1], "next_obs": obs[1:], "a_cont": rng.uniform(-1, 1, (n, 1)).astype(np.float32),
+            "a_disc": rng.integers(0, 3, n), "reward": rng.standard_normal(n).astype(np.float32),
+            "terminated": np.zeros(n, bool), "truncated": np.arange(n) % 20 == 19, "logp": np.full(n, -1.5, np.float32)}
+
+
+def test_pooled_experience_versions_and_checkpoint():
+    init = MPOLearner(OBS, ACT, MPOConfig(**CFG), seed=7).policy_weights()
+    central = CentralLearner(OBS, ACT, MPOConfig(**CFG), seed=0, initial_weights=init)
+    p0 = central.policy()
+    assert p0.version == 0 and all(torch.equal(p0.weights[k], init[k]) for k in init)
+    central.ingest(trajectory(20, 1))
+    assert central.update()["skipped_update"] == 1.0 and central.version == 0  # below min_replay_size
+    for vehicle in range(3):  # every vehicle's trajectory lands in the one pool
+        central.ingest(trajectory(20, 10 + vehicle))
+    assert central.learner.num_transitions == 80
+    d = central.update()
+    assert d["skipped_update"] == 0.0 and d["policy_version"] == 1.0 and central.policy().version == 1
+    assert any(not torch.equal(central.policy().weights[k], init[k]) for k in init)
+    buf = io.BytesIO()
+    torch.save(central.state_dict(), buf)
+    buf.seek(0)
+    other = CentralLearner(OBS, ACT, MPOConfig(**CFG), seed=3)
+    other.load_state_dict(torch.load(buf, weights_only=True))
+    assert other.version == 1 and other.learner.num_transitions == 80
+    a, b = central.update(), other.update()
+    assert a["policy_version"] == b["policy_version"] == 2.0
+    pa, pb = central.policy().weights, other.policy().weights
+    assert all(torch.allclose(pa[k], pb[k]) for k in pa)
