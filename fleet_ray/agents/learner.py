@@ -192,14 +192,16 @@ class MPOLearner:
         # Targets: M target-policy samples per state through the target critic, one pass (no grad).
         with torch.no_grad():
             t_mean, t_std, t_logits = self.target_policy(states)
-            s_cont = t_mean + t_std * torch.randn((M,) + t_mean.shape, device=dev, generator=self.gen)
+            # Samples are clipped to the action bounds: the critic scores and the M-step fits the
+            # action the environment would apply (docs/learner.md).
+            s_cont = (t_mean + t_std * torch.randn((M,) + t_mean.shape, device=dev, generator=self.gen)).clamp_(-1, 1)
             if K:
                 u = torch.rand((M,) + t_logits.shape, device=dev, generator=self.gen).clamp_(1e-12, 1.0)
                 s_disc = (t_logits - torch.log(-torch.log(u))).argmax(-1)  # Gumbel-max sampling, [M, N(T+1)]
             else:
                 s_disc = torch.zeros((M, states.shape[0]), dtype=torch.long, device=dev)
             with torch.autocast(dev.type, torch.bfloat16, enabled=cfg.sample_eval_dtype == "bfloat16"):
-                q_samples = self.target_critic(states.expand(M, -1, -1), s_cont.clamp(-1.0, 1.0),
+                q_samples = self.target_critic(states.expand(M, -1, -1), s_cont,
                                                one_hot(s_disc, K)).float()  # [M, N(T+1)]
             v = q_samples.mean(0).reshape(N, T + 1)
             # Retrace inputs at (s_{t+1}, a_{t+1}); where continues[t] = 0 they are unused.
