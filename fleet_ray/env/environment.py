@@ -42,11 +42,12 @@ def _max_power_table(wheel_radius: float, final_drive: float) -> tuple[float, ..
     """P_r,max(v): full-load power in the best operable gear at speed v (idle power while slipping)."""
     tab = pt.engine_tables()
     out = []
+    per_gear = pt.rpm_per_mps(final_drive, wheel_radius)[1:]
     for n in range(int(OBS_HIGH[0] / PR_SPEED_STEP) + 2):
         v = n * PR_SPEED_STEP
         best = 0.0
-        for ratio in pt.GEAR_RATIOS:
-            rpm = max(v / wheel_radius * ratio * final_drive / pt.RPM_TO_RADPS, pt.IDLE_RPM)
+        for k in per_gear:
+            rpm = max(v * k, pt.IDLE_RPM)
             if rpm <= pt.GOVERNED_RPM:
                 best = max(best, pt.rpm_curve(tab, tab.full_load, rpm) * rpm * pt.RPM_TO_RADPS)
         out.append(best if best > 0.0 else 1.0)
@@ -73,9 +74,8 @@ class PowertrainEnv(gym.Env):
         self._t_max = t_max
         self._t_tol = t_max * (1.0 + 1e-5)
         # per-gear constants (index 0 unused so gear numbers index directly)
-        ratios = (0.0,) + tuple(r * c.final_drive_ratio for r in pt.GEAR_RATIOS)
-        self._ratio = ratios
-        self._rpm_per_mps = tuple(r / c.wheel_radius_m / pt.RPM_TO_RADPS for r in ratios)
+        self._ratio = pt.total_ratios(c.final_drive_ratio)
+        self._rpm_per_mps = pt.rpm_per_mps(c.final_drive_ratio, c.wheel_radius_m)
         self._pr_table = _max_power_table(c.wheel_radius_m, c.final_drive_ratio)
         self._aero = 0.5 * c.air_density * c.drag_coefficient * c.frontal_area_m2
         w = c.reward
@@ -111,10 +111,8 @@ class PowertrainEnv(gym.Env):
         x_lead = np.concatenate([[0.0], np.cumsum(0.5 * (v_lead[1:] + v_lead[:-1]) * c.dt)])
         self._v_lead, self._x_lead = v_lead.tolist(), x_lead.tolist()
         # per-gear effective masses: rotating wheels always, the engine only while the clutch is closed
-        r2 = c.wheel_radius_m ** 2
-        m_free = self.mass_kg + pt.WHEEL_INERTIA / r2
-        self._m_free = m_free
-        self._m_engaged = tuple(m_free + pt.ENGINE_INERTIA * r * r / r2 for r in self._ratio)
+        self._m_free = self.mass_kg + pt.rotating_mass_kg(0.0, c.wheel_radius_m, clutch_closed=False)
+        self._m_engaged = tuple(self.mass_kg + pt.rotating_mass_kg(r, c.wheel_radius_m) for r in self._ratio)
         weight = self.mass_kg * pt.G
         if c.use_grade:
             grid = np.arange(0.0, self._road_x[-1] + 2 * GRADE_STEP_M, GRADE_STEP_M)

@@ -30,10 +30,8 @@ class OEMController:
     def __init__(self, config: EnvConfig | None = None):
         c = config if config is not None else EnvConfig()
         self.config = c
-        ratios = (0.0,) + tuple(r * c.final_drive_ratio for r in pt.GEAR_RATIOS)
-        self._rpm_per_mps = tuple(r / c.wheel_radius_m / pt.RPM_TO_RADPS for r in ratios)
-        r2 = c.wheel_radius_m ** 2
-        rot = tuple((pt.WHEEL_INERTIA + pt.ENGINE_INERTIA * r * r) / r2 for r in ratios)
+        self._rpm_per_mps = pt.rpm_per_mps(c.final_drive_ratio, c.wheel_radius_m)
+        rot = tuple(pt.rotating_mass_kg(r, c.wheel_radius_m) for r in pt.total_ratios(c.final_drive_ratio))
         self._m_drive = tuple(c.eval_mass_kg + m for m in rot)
         self._m_brake = tuple(c.mass_range_kg[1] + m for m in rot)
         self._f_roll = c.eval_mass_kg * pt.G * c.rolling_coefficient

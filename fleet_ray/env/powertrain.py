@@ -48,6 +48,22 @@ RPM_GRID = (IDLE_RPM - 100.0, HIGH_IDLE_RPM + 100.0, 25.0)  # lo, hi, step
 NM_GRID = (-700.0, 2100.0, 25.0)
 
 
+def total_ratios(final_drive: float) -> tuple[float, ...]:
+    """Gearbox x final-drive ratio per gear number (index 0 unused, so gear numbers index directly)."""
+    return (0.0,) + tuple(r * final_drive for r in GEAR_RATIOS)
+
+
+def rpm_per_mps(final_drive: float, wheel_radius_m: float) -> tuple[float, ...]:
+    """Engine rpm per m/s of vehicle speed in each gear (clutch closed)."""
+    return tuple(r / wheel_radius_m / RPM_TO_RADPS for r in total_ratios(final_drive))
+
+
+def rotating_mass_kg(total_ratio: float, wheel_radius_m: float, clutch_closed: bool = True) -> float:
+    """Mass equivalent of the rotating parts at the wheel: (J_w + J_e i^2) / r_w^2 (Eq. (vehicle) M_eff)."""
+    engine = ENGINE_INERTIA * total_ratio * total_ratio if clutch_closed else 0.0
+    return (WHEEL_INERTIA + engine) / wheel_radius_m ** 2
+
+
 def friction_torque_nm(rpm: np.ndarray) -> np.ndarray:
     """Friction + pumping + accessory torque [N*m]: FMEP(N) [bar] = 0.8 + 0.25 N/1000 + 0.12 (N/1000)^2."""
     krpm = rpm / 1000.0
