@@ -134,6 +134,15 @@ def test_randomisation_ranges_and_nominal_evaluation_setting():
         np.interp(np.arange(len(nominal._v_lead)) * cfg.dt, np.arange(len(nominal.route)), nominal.route.speed_mps))
 
 
+def test_observation_stays_in_its_bounds_beyond_truck_limits():
+    env = PowertrainEnv(Route("fast", np.full(30, 60.0)), randomize=False)  # a 216 km/h lead
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    for _ in range(10):
+        obs, *_ = env.step((torque(-18000.0), KEEP))
+        assert env.observation_space.contains(obs)
+
+
 def test_episode_truncates_at_route_end_with_info():
     route = Route("short", np.linspace(0.0, 5.0, 21))  # 20 s -> 40 steps of 0.5 s
     env = make_env(route, seed=0)

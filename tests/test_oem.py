@@ -29,6 +29,16 @@ def test_oem_drives_every_shipped_cycle_without_collision(oem, mass):
         assert -1.0 < res["reward_per_step"] < 0.0
 
 
+@pytest.mark.parametrize("mass", [8000.0, 24000.0])
+def test_oem_drives_graded_cycles_when_braking_bound_is_raised(mass):
+    # with road grade, 18 kN*m cannot hold a 24-t truck behind a lead stopping at 1 m/s^2 on the
+    # urban cycle's 7.5 % descents (docs/simulator.md, "Road grade"); 30 kN*m can
+    cfg = EnvConfig(use_grade=True, max_wheel_torque_nm=30000.0)
+    for name in ("truck_urban_delivery_18t", "truck_regional_delivery_18t", "truck_long_haul_18t", "bus_coach_13m"):
+        res = evaluate(OEMController(cfg), load_cycle(name), cfg, mass_kg=mass)
+        assert res["collisions"] == 0 and res["accel_rmse"] < 0.5, (name, res)
+
+
 def test_oem_tracks_well_at_the_nominal_mass(oem):
     res = evaluate(oem, load_cycle("truck_regional_delivery_18t"))  # eval mass = OEM nominal mass
     assert res["accel_rmse"] < 0.15 and res["shifts_per_km"] < 5.0

@@ -28,6 +28,7 @@ from fleet_ray.validation import ConfigError, require
 
 OBS_LOW = np.array([0.0, -6.0, MIN_DEMAND_MPS2, 1.0, MIN_DEMAND_MPS2, 1.0], dtype=np.float32)
 OBS_HIGH = np.array([45.0, 6.0, 6.0, pt.N_GEARS, 6.0, pt.N_GEARS], dtype=np.float32)
+V_OBS_MAX = float(OBS_HIGH[0])
 GRADE_STEP_M = 5.0  # resolution of the grade-by-position table
 PR_SPEED_STEP = 0.05  # m/s, resolution of the best-gear power table P_r,max(v)
 LAUNCH_RPM = 1000.0  # initial gear at reset: the highest gear at or above this speed
@@ -137,9 +138,10 @@ class PowertrainEnv(gym.Env):
                 break
         self._gear = gear
         self._a_des = self._idm(v, self._v_lead[0], gap)
-        self._obs = [v, 0.0, self._a_des, float(gear), self._a_des, float(gear)]
+        a_des = _clip(self._a_des, MIN_DEMAND_MPS2, 6.0)
+        obs = np.array([min(v, V_OBS_MAX), 0.0, a_des, gear, a_des, gear], dtype=np.float32)
         info = {"mass_kg": self.mass_kg, "headway_s": self.headway_s, "s0_m": self.s0_m, "gap_m": gap}
-        return np.array(self._obs, dtype=np.float32), info
+        return obs, info
 
     def _idm(self, v: float, v_lead: float, gap: float) -> float:
         c = self.config
@@ -251,7 +253,7 @@ class PowertrainEnv(gym.Env):
         if collision:
             reward -= c.collision_penalty
         self._v, self._gear, self._a_des = v_new, new_gear, a_des
-        obs = np.array([v_new, _clip(accel, -6.0, 6.0), _clip(a_des, MIN_DEMAND_MPS2, 6.0), new_gear,
+        obs = np.array([v_new if v_new < V_OBS_MAX else V_OBS_MAX, _clip(accel, -6.0, 6.0), _clip(a_des, MIN_DEMAND_MPS2, 6.0), new_gear,
                         _clip(a_des_prev, MIN_DEMAND_MPS2, 6.0), gear], dtype=np.float32)
         truncated = k >= self._steps and not collision
         if collision:
