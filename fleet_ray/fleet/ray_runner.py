@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 import ray
 import torch
-from ray.exceptions import RayActorError
+from ray.exceptions import ActorUnavailableError, RayActorError
 
 from fleet_ray.config import RayConfig, RunConfig
 from fleet_ray.core import GroupPolicy
@@ -130,6 +130,22 @@ class CoordinatorWorker:
         return diag
 
 
+def _await_restart(actor: Any, timeout_s: float = 300.0) -> int:
+    """Block until a restarted actor answers again (it reloads its checkpoint on the way)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return ray.get(actor.routes_done.remote(), timeout=60)
+        except (ActorUnavailableError, ray.exceptions.GetTimeoutError):
+            pass
+        except RayActorError:  # dead for good (restarts used up) or still going down
+            if time.monotonic() > deadline:
+                raise
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"actor did not come back within {timeout_s:.0f} s")
+        time.sleep(0.5)
+
+
 def run_ray(cfg: RunConfig, run_dir: Path, init_policy: dict, spaces: tuple, routes_done: dict[int, int],
             on_route: Callable, on_coordinator: Callable) -> dict[str, float]:
     """Drive the fleet on Ray until every vehicle has done cfg.fleet.num_routes.
@@ -168,10 +184,10 @@ def run_ray(cfg: RunConfig, run_dir: Path, init_policy: dict, spaces: tuple, rou
                     row, outs = ray.get(ref)
                 except RayActorError as err:
                     restarts += 1
-                    if restarts > rc.max_restarts * cfg.fleet.size:
-                        raise
                     log.warning("vehicle %d actor died (%s); Ray restarts it from its checkpoint", vid,
                                 type(err).__name__)
+                    resumed_at = _await_restart(actors[vid])
+                    log.warning("vehicle %d is back at route %d", vid, resumed_at)
                     pending[actors[vid].run_route.remote()] = vid
                     continue
                 on_route(row, outs)

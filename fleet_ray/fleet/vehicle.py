@@ -9,7 +9,6 @@ and hands the coordinator what its scheme shares.
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -90,7 +89,7 @@ class Vehicle:
         route = self.scenario.sample_training_route(self.id, self.rng)
         self._env = PowertrainEnv(route, self.cfg.env, randomize=True)
         self._obs, _ = self._env.reset(seed=int(self.rng.integers(2**31 - 1)))
-        self._steps_left = int(math.ceil(len(route.speed_mps) / self.cfg.env.dt)) - 1
+        self._steps_left = int(round(route.duration_s / self.cfg.env.dt))  # as the env counts them
         self._route_name = route.name
         return route.name
 

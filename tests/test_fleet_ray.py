@@ -1,0 +1,76 @@
+"""The fleet on a real local Ray runtime: every scheme, async group versions, crash recovery."""
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import pandas as pd
+import pytest
+
+from fleet_ray.config import SCHEMES
+from fleet_ray.fleet import run
+from fleet_config import bc_cache, tb_tags, tiny_config  # noqa: F401  (bc_cache is a fixture)
+
+pytestmark = pytest.mark.ray
+
+
+@pytest.fixture(scope="module")
+def ray_runtime():
+    """One embedded runtime for the module (run() reuses a runtime that is already up)."""
+    import ray
+
+    from fleet_ray.config import RayConfig
+    from fleet_ray.fleet.ray_runner import init_ray
+
+    init_ray(RayConfig(mode="local"))
+    yield ray
+    ray.shutdown()
+
+
+@pytest.mark.parametrize("algo", SCHEMES)
+def test_ray_runner_each_scheme(algo, tmp_path, bc_cache, ray_runtime):
+    cfg = tiny_config(algo, bc_cache, mode="local")
+    summary = run(cfg, tmp_path, quiet=True)
+    m = pd.read_parquet(tmp_path / "metrics.parquet")
+    assert sorted(zip(m.vehicle, m.route_idx)) == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    assert summary["rows"] == 4 and summary["actor_restarts"] == 0
+    tags = tb_tags(tmp_path / "tb")
+    assert {"fleet/reward_per_step_mean", "vehicle_1/mpg", "vehicle_0/policy_lag"} <= tags
+    t = pd.read_parquet(tmp_path / "timings.parquet")
+    if algo == "shared":
+        versions = m.sort_values(["vehicle", "route_idx"]).groupby("vehicle").group_version.apply(list)
+        for vs in versions:  # each vehicle picks up newer group versions as the run goes on
+            assert vs[0] >= 0 and vs[1] > vs[0]
+        assert (t.kind == "group_update").sum() >= 2
+        assert "vehicle_0/learner/kl_group_d" in tags
+    if algo in ("impala", "modified_impala"):
+        assert (t.kind == "central_update").sum() >= 1
+
+
+def test_killed_vehicle_actor_is_restarted_and_the_run_completes(tmp_path, bc_cache, ray_runtime):
+    cfg = tiny_config("shared", bc_cache, mode="local", num_routes=3)
+    killed = {}
+
+    def killer():
+        ckpt, pid_file = tmp_path / "checkpoints" / "vehicle_0", tmp_path / "checkpoints" / "vehicle_0" / "actor.pid"
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            if (ckpt / "ckpt_000001.pt").exists() and pid_file.exists():
+                pid = int(pid_file.read_text())
+                os.kill(pid, signal.SIGKILL)  # mid route 2 of vehicle 0
+                killed["pid"] = pid
+                return
+            time.sleep(0.05)
+
+    t = threading.Thread(target=killer, daemon=True)
+    t.start()
+    summary = run(cfg, tmp_path, quiet=True)
+    t.join(timeout=5)
+    assert "pid" in killed
+    m = pd.read_parquet(tmp_path / "metrics.parquet")
+    assert len(m) == 6 and not m.duplicated(["vehicle", "route_idx"]).any()
+    assert sorted(m[m.vehicle == 0].route_idx) == [0, 1, 2]
+    assert summary["actor_restarts"] >= 1
+    assert int((tmp_path / "checkpoints" / "vehicle_0" / "actor.pid").read_text()) != killed["pid"]
