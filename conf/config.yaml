@@ -22,8 +22,6 @@ defaults:
 seed: 0
 resume: false
 bc_cache_dir: ""  # "" = ~/.cache/fleet_ray
-bc_steps: 5000  # OEM-controller steps behind the behaviour-cloned starting policy
-bc_epochs: 10
 
 hydra:
   job:

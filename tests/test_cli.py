@@ -94,8 +94,10 @@ def test_fleet_config_error_is_a_clean_exit(monkeypatch, tmp_path, capsys):
 
 def _train(args: list[str], cwd: Path, bc_cache: Path, timeout: int = 240) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.run([sys.executable, "-m", "fleet_ray.train", "preset=smoke", f"bc_cache_dir={bc_cache}",
-                           *args], capture_output=True, text=True, timeout=timeout, env=env, cwd=cwd)
+    flags = [a for a in args if a == "-m"]  # Hydra wants -m before the overrides
+    proc = subprocess.run([sys.executable, "-m", "fleet_ray.train", *flags, "preset=smoke", f"bc_cache_dir={bc_cache}",
+                           *[a for a in args if a != "-m"]], capture_output=True, text=True, timeout=timeout, env=env,
+                          cwd=cwd)
     assert proc.returncode == 0, f"{args}\nstdout:\n{proc.stdout[-3000:]}\nstderr:\n{proc.stderr[-5000:]}"
     return proc
 
@@ -117,16 +119,23 @@ def check_run_dir(run_dir: Path, scheme: str, scenario: str, fleet_size: int, nu
     assert set(s["final"]["reward_per_step"]) == {"mean", "min", "max"}
 
 
+# scenario -> (ray mode, fleet size, routes). The s1 and s3 evaluation routes are long (10,237 s
+# and 3,591 s), so their runs are cut to one route to keep the suite inside its time budget.
+SMOKE_RUNS = {"single_route": ("serial", 2, 2), "s1_diverse": ("serial", 2, 1),
+              "s2_suburban": ("local", 2, 2), "s3_adaptation": ("serial", 3, 1)}
+assert set(SMOKE_RUNS) == set(SCENARIOS)
+
+
 @pytest.fixture(scope="module")
 def smoke_runs(tmp_path_factory):
     """One smoke run per scenario (s2 on embedded local Ray, the rest serial) and a two-size multirun."""
     root = tmp_path_factory.mktemp("e2e")
     bc = root / "bc_cache"
     runs = {}
-    for scen in SCENARIOS:
-        ray_mode = "local" if scen == "s2_suburban" else "serial"
+    for scen, (ray_mode, size, routes) in SMOKE_RUNS.items():
         run_dir = root / "runs" / scen
-        _train([f"scenario={scen}", f"ray={ray_mode}", f"hydra.run.dir={run_dir}"], root, bc)
+        _train([f"scenario={scen}", f"ray={ray_mode}", f"fleet.size={size}", f"fleet.num_routes={routes}",
+                f"hydra.run.dir={run_dir}"], root, bc)
         runs[scen] = run_dir
     sweep = root / "sweep"
     _train(["-m", "ray=serial", "algo=individual", "fleet.size=1,2", f"hydra.sweep.dir={sweep}"], root, bc)
@@ -138,8 +147,8 @@ def smoke_runs(tmp_path_factory):
 def test_smoke_run_of_every_scenario(smoke_runs):
     _, runs, _ = smoke_runs
     for scen, run_dir in runs.items():
-        size = 3 if scen == "s3_adaptation" else 2
-        check_run_dir(run_dir, "shared", scen, size, 2)
+        _, size, routes = SMOKE_RUNS[scen]
+        check_run_dir(run_dir, "shared", scen, size, routes)
 
 
 @pytest.mark.slow
@@ -159,8 +168,7 @@ def test_report_on_real_run_outputs(smoke_runs, tmp_path):
                            "--out", str(out)], capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     pngs = {p.name for p in out.glob("*.png")}
-    for scen in SCENARIOS:
-        size = 3 if scen == "s3_adaptation" else 2
+    for scen, (_, size, _) in SMOKE_RUNS.items():
         assert {f"learning_curves_{scen}_n{size}.png", f"distributions_{scen}_n{size}.png",
                 f"reward_vs_fleet_size_{scen}.png", f"update_cost_{scen}.png"} <= pngs
     assert "learning_curves_s2_suburban_n1.png" in pngs  # from the multirun

@@ -35,5 +35,3 @@ fleet:
   size: 5
   num_routes: 100
   update_interval_s: 2500.0
-bc_steps: 20000
-bc_epochs: 20

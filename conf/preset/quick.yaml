@@ -21,5 +21,3 @@ fleet:
   size: 5
   num_routes: 20
   update_interval_s: 625.0
-bc_steps: 10000
-bc_epochs: 20
