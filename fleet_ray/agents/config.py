@@ -36,6 +36,7 @@ class MPOConfig:
     bc_std: float = 0.1  # behaviour cloning: std the cloned Gaussian is fitted to (keeps exploration)
     bc_label_smoothing: float = 0.05  # behaviour cloning: gear labels smoothed (keeps exploration)
     bc_lr: float = 1e-3
+    bc_class_weight_power: float = 0.25  # behaviour cloning: gear class weights frequency^-p (rare shifts count more)
     replay_capacity: int = 300_000
     min_replay_size: int = 256
     grad_clip_norm: float = 40.0

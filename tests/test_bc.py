@@ -1,0 +1,84 @@
+"""Behaviour cloning: generic teachers on gymnasium tasks, the OEM clone on our env (cached,
+reproducible), and MPO started from the clone not degrading it badly after a few updates."""
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from fleet_ray.agents import MPOConfig, MPOLearner
+from fleet_ray.agents.bc import clone_oem_policy, clone_policy
+from fleet_ray.env import EnvConfig, evaluate, make_env
+from fleet_ray.routes import load_cycle
+
+SMALL = dict(hidden_sizes=[64, 64])
+
+
+def cartpole_teacher(obs):
+    return int(obs[2] + 0.5 * obs[3] > 0)
+
+
+def pendulum_teacher(obs):
+    cos, sin, vel = obs
+    return np.array([np.clip(-8.0 * np.arctan2(sin, cos) - 2.0 * vel, -2.0, 2.0)], np.float32)
+
+
+def test_clone_discrete_teacher_agrees_and_is_reproducible():
+    env = gym.make("CartPole-v1")
+    make = lambda i: gym.make("CartPole-v1")  # noqa: E731
+    args = (env.observation_space, env.action_space, MPOConfig(**SMALL), cartpole_teacher, make)
+    w1, rep = clone_policy(*args, seed=3, num_steps=3000, epochs=8)
+    w2, _ = clone_policy(*args, seed=3, num_steps=3000, epochs=8)
+    assert rep["gear_change_accuracy"] > 0.8, rep  # chance is 0.5
+    assert all(torch.equal(w1[k], w2[k]) for k in w1)
+    w3, _ = clone_policy(*args, seed=4, num_steps=3000, epochs=8)
+    assert any(not torch.equal(w1[k], w3[k]) for k in w1)
+
+
+def test_clone_continuous_teacher_torque_mae_small():
+    env = gym.make("Pendulum-v1")
+    w, rep = clone_policy(env.observation_space, env.action_space, MPOConfig(**SMALL), pendulum_teacher,
+                          lambda i: gym.make("Pendulum-v1"), seed=0, num_steps=4000, epochs=15)
+    assert rep["torque_mae_normalised"] < 0.1, rep  # an untrained net is off by ~0.5 here
+
+
+@pytest.fixture(scope="module")
+def oem_clone(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("bc")
+    cfg = MPOConfig(**SMALL)
+    weights, report = clone_oem_policy(EnvConfig(), cfg, seed=0, cache_dir=cache, num_steps=20_000, epochs=12)
+    return cfg, cache, weights, report
+
+
+def test_oem_clone_drives_like_the_oem_and_is_cached(oem_clone):
+    cfg, cache, weights, report = oem_clone
+    assert report["cached"] == 0.0 and report["clone_collisions"] == 0
+    assert report["shift_recall"] > 0.3 and report["torque_mae_normalised"] < 0.05, report
+    assert report["clone_reward_per_step"] > report["oem_reward_per_step"] - 0.05, report
+    assert report["clone_distance_km"] > 0.95 * report["oem_distance_km"], report
+    again, rep2 = clone_oem_policy(EnvConfig(), cfg, seed=0, cache_dir=cache, num_steps=20_000, epochs=12)
+    assert rep2["cached"] == 1.0 and all(torch.equal(weights[k], again[k]) for k in weights)
+
+
+def test_mpo_from_the_clone_does_not_degrade_it_badly(oem_clone):
+    torch.set_num_threads(1)
+    cfg0, _, weights, report = oem_clone
+    cfg = MPOConfig(**{**SMALL, "batch_size": 240, "num_batches": 10, "num_action_samples": 16})
+    route = load_cycle(report["eval_route"])
+    env = make_env(route, EnvConfig(), randomize=True, seed=0)
+    learner = MPOLearner(env.observation_space, env.action_space, cfg, seed=0)
+    learner.load_policy_weights(weights)
+    obs, _ = env.reset(seed=0)
+    for t in range(1, 2001):
+        action, logp = learner.act(obs)
+        nxt, r, term, trunc, _ = env.step(action)
+        learner.observe(obs, action, r, nxt, term, trunc, logp)
+        obs = nxt if not (term or trunc) else env.reset()[0]
+        if t % 500 == 0:
+            assert learner.update()["skipped_steps"] == 0
+    after = evaluate(lambda o: learner.act(o, greedy=True)[0], route, EnvConfig())
+    assert after["collisions"] == 0
+    assert after["reward_per_step"] > report["clone_reward_per_step"] - 0.1, (after, report)
+    # the check can fail: an untrained policy is far below (reward per step around -0.5)
+    fresh = MPOLearner(env.observation_space, env.action_space, cfg, seed=0)
+    assert evaluate(lambda o: fresh.act(o, greedy=True)[0], route, EnvConfig())["reward_per_step"] < \
+        report["clone_reward_per_step"] - 0.1
