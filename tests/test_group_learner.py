@@ -220,5 +220,5 @@ def test_minibatch_fit_is_no_worse_than_the_whole_batch():
         fits[mb] = learner.update(cs)[1]
     whole, mini = fits[0], fits[b]
     assert mini["minibatch_size"] == (b // n) * n and whole["minibatch_size"] == n * b
-    assert mini["final_loss"] <= whole["final_loss"] * 1.01
-    assert mini["kl_group_agent_mean"] <= whole["kl_group_agent_mean"] * 1.1
+    assert mini["final_loss"] <= whole["final_loss"] * 1.001
+    assert mini["kl_group_agent_mean"] <= whole["kl_group_agent_mean"] * 1.05

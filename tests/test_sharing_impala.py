@@ -42,6 +42,7 @@ def test_pooled_experience_versions_and_checkpoint():
         central.ingest(trajectory(20, 10 + vehicle))
     assert central.learner.num_transitions == 80
     d = central.update()
+    assert d["bytes_received"] == 3 * sum(v.nbytes for v in trajectory(20, 0).values())
     assert d["skipped_update"] == 0.0 and d["policy_version"] == 1.0 and central.policy().version == 1
     assert any(not torch.equal(central.policy().weights[k], init[k]) for k in init)
     buf = io.BytesIO()

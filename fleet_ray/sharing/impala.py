@@ -23,6 +23,7 @@ class CentralLearner:
         if initial_weights is not None:
             self.learner.load_policy_weights(initial_weights)
         self._version = 0
+        self._bytes_in = 0  # experience bytes ingested since the last update
 
     @property
     def version(self) -> int:
@@ -31,13 +32,16 @@ class CentralLearner:
     def ingest(self, batch: Mapping[str, np.ndarray]) -> None:
         """Add one vehicle's contiguous trajectory (MPOLearner.observe_batch format)."""
         self.learner.observe_batch(batch)
+        self._bytes_in += int(sum(np.asarray(v).nbytes for v in batch.values()))
 
     def update(self) -> dict[str, float]:
         """One MPO update on the pooled replay; a new policy version unless the update was skipped."""
         diag = self.learner.update()
         if not diag.get("skipped_update", 0.0):
             self._version += 1
-        return {**diag, "policy_version": float(self._version)}
+        received, self._bytes_in = self._bytes_in, 0
+        return {**diag, "policy_version": float(self._version), "bytes_received": float(received),
+                "t_total_s": float(diag.get("update_time_s", 0.0))}
 
     def policy(self) -> GroupPolicy:
         return GroupPolicy(self._version, self.learner.policy_weights())
