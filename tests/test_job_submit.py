@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import secrets
 import shutil
 import signal
@@ -123,10 +124,12 @@ def test_submit_smoke_job_to_a_token_auth_cluster(ray_cluster, tmp_path):
     assert sub.returncode == 0, sub.stdout[-2000:] + sub.stderr[-2000:]
 
     status, deadline = "", time.time() + 240
+    final = re.compile(rf"Job '{sub_id}' (succeeded|failed|was stopped)", re.IGNORECASE)
     while time.time() < deadline:
         st = _job(env, url, "status", sub_id)
-        status = next((s for s in ("SUCCEEDED", "FAILED", "STOPPED") if s in st.stdout + st.stderr), "")
-        if status:
+        found = final.search(st.stdout + st.stderr)
+        if found:
+            status = found.group(1).upper()
             break
         time.sleep(3)
     logs = _job(env, url, "logs", sub_id).stdout
