@@ -11,7 +11,6 @@ The run folder is Hydra's output folder (one per job under multirun).
 """
 from __future__ import annotations
 
-import importlib
 import sys
 from pathlib import Path
 from typing import Any
@@ -48,8 +47,10 @@ def to_run_config(cfg: DictConfig) -> RunConfig:
 
 
 def _fleet_run() -> Any:
-    """fleet_ray.fleet.run.run, looked up at call time (tests patch it)."""
-    return importlib.import_module("fleet_ray.fleet.run").run
+    """The fleet runner, imported only once the config is valid (torch and Ray are slow to import)."""
+    from fleet_ray.fleet.run import run
+
+    return run
 
 
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")

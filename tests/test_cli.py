@@ -2,7 +2,6 @@
 `smoke` runs of every scenario through `python -m fleet_ray.train` and the report on their outputs."""
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import subprocess
@@ -31,7 +30,7 @@ def _run_main(monkeypatch, argv: list[str]) -> None:
 
 @pytest.fixture
 def fake_fleet(monkeypatch):
-    """Replace fleet_ray.fleet.run.run with a recorder that writes a summary.json."""
+    """Replace the fleet runner (fleet_ray.fleet.run.run) with a recorder that writes a summary.json."""
     calls: list[tuple[RunConfig, Path]] = []
 
     def fake_run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict:
@@ -40,12 +39,7 @@ def fake_fleet(monkeypatch):
         (Path(run_dir) / "summary.json").write_text(json.dumps(summary))
         return summary
 
-    class _Module:
-        run = staticmethod(fake_run)
-
-    real_import = importlib.import_module
-    monkeypatch.setattr(train.importlib, "import_module",
-                        lambda name, *a: _Module if name == "fleet_ray.fleet.run" else real_import(name, *a))
+    monkeypatch.setattr(train, "_fleet_run", lambda: fake_run)
     return calls
 
 
@@ -77,12 +71,7 @@ def test_fleet_config_error_is_a_clean_exit(monkeypatch, tmp_path, capsys):
     def refusing_run(cfg, run_dir, quiet=False):
         raise ConfigError(f"run_dir={str(run_dir)!r}: expected a fresh folder")
 
-    class _Module:
-        run = staticmethod(refusing_run)
-
-    real_import = importlib.import_module
-    monkeypatch.setattr(train.importlib, "import_module",
-                        lambda name, *a: _Module if name == "fleet_ray.fleet.run" else real_import(name, *a))
+    monkeypatch.setattr(train, "_fleet_run", lambda: refusing_run)
     monkeypatch.setattr(sys, "argv", ["fleet-ray-train", "preset=smoke", f"hydra.run.dir={tmp_path / 'r'}"])
     with pytest.raises(SystemExit) as exc:
         train.main()
