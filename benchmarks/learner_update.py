@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import time
@@ -44,6 +45,7 @@ def main() -> None:
     p.add_argument("--sample-eval-dtype", default="float32", choices=["float32", "bfloat16"])
     a = p.parse_args()
     torch.set_num_threads(a.threads)
+    load_before = os.getloadavg()
     obs_space = gym.spaces.Box(-np.inf, np.inf, (6,), np.float32)
     act_space = gym.spaces.Tuple((gym.spaces.Box(-1.0, 1.0, (1,), np.float32), gym.spaces.Discrete(3)))
     cfg = MPOConfig(hidden_sizes=a.hidden, batch_size=a.batch_size, num_batches=a.num_batches,
@@ -55,20 +57,28 @@ def main() -> None:
     learner.update(num_batches=1)  # warm-up (allocator, kernels)
     learner.update(group, num_batches=1)
     times: dict[str, list[float]] = {"without_group_kl": [], "with_group_kl": []}
+    cpu: dict[str, list[float]] = {"without_group_kl": [], "with_group_kl": []}
     for _ in range(a.repeats):  # interleaved so drifting machine load hits both alike
-        times["without_group_kl"].append(learner.update()["update_time_s"])
-        times["with_group_kl"].append(learner.update(group)["update_time_s"])
+        for key, gp in (("without_group_kl", None), ("with_group_kl", group)):
+            c0 = time.process_time()
+            times[key].append(learner.update(gp)["update_time_s"])
+            cpu[key].append(time.process_time() - c0)
     med = {k: statistics.median(v) for k, v in times.items()}
+    med_cpu = {k: statistics.median(v) for k, v in cpu.items()}
     learner.profile = {}
     learner.update(group)
     profile = {k: round(v, 4) for k, v in learner.profile.items()}
+    load_after = os.getloadavg()
     obs = np.zeros(6, np.float32)
-    for _ in range(200):
-        learner.act(obs)
-    t0 = time.perf_counter()
-    for _ in range(2000):
-        learner.act(obs)
-    act_ms = (time.perf_counter() - t0) / 2000 * 1e3
+    act_ms = {}
+    for threads in (1, a.threads):  # vehicles act with 1 torch thread (Ray actors); 2 shows the contention cost
+        torch.set_num_threads(threads)
+        for _ in range(200):
+            learner.act(obs)
+        t0 = time.perf_counter()
+        for _ in range(2000):
+            learner.act(obs)
+        act_ms[f"threads_{threads}"] = round((time.perf_counter() - t0) / 2000 * 1e3, 4)
     print(json.dumps({
         "benchmark": "learner_update", "device": a.device, "sample_eval_dtype": a.sample_eval_dtype, "torch_threads": a.threads,
         "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
@@ -76,10 +86,14 @@ def main() -> None:
         "hidden": a.hidden, "repeats": a.repeats,
         "update_s_median": {k: round(v, 3) for k, v in med.items()},
         "update_s_all": {k: [round(x, 3) for x in v] for k, v in times.items()},
+        "process_cpu_s_median": {k: round(v, 3) for k, v in med_cpu.items()},
+        "group_kl_overhead_pct_cpu": round(100.0 * (med_cpu["with_group_kl"] / med_cpu["without_group_kl"] - 1.0), 2),
         "group_kl_overhead_pct": round(100.0 * (med["with_group_kl"] / med["without_group_kl"] - 1.0), 2),
         "paper_s": {"without_group_kl": 7.35, "with_group_kl": 8.03, "device": "NVIDIA RTX A1000"},
         "profile_one_update_with_group_kl_s": profile,
-        "act_ms": round(act_ms, 4),
+        "act_ms": act_ms,
+        "loadavg_1_5_15_before": [round(x, 2) for x in load_before],
+        "loadavg_1_5_15_after_updates": [round(x, 2) for x in load_after],
         "note": "CPU shared with other engineers' jobs while measured; figures are upper bounds",
     }))
 
