@@ -232,6 +232,7 @@ class MPOLearner:
         mask = torch.cat([torch.ones((N, 1), device=dev), (~seq["terminated"][:, :T - 1]).float()], 1).reshape(-1)
         q_e, c_e, d_e = first_t(q_samples, (M,)), first_t(s_cont, (M,)), first_t(s_disc, (M,))
         tm, ts, tl = (first_t(x, ()) for x in (t_mean, t_std, t_logits))
+        e_states = first_t(states, ())
         temp = mpo.positive(self.duals.temperature)
         diag: dict[str, torch.Tensor] = {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean(),
                                          "target_mean": targets.mean()}
@@ -246,7 +247,7 @@ class MPOLearner:
             loss = loss + loss_t
             diag.update(temperature_d=d["temperature"], kl_estep_d=d["kl_estep"])
         t0 = self._tick("estep", t0)
-        mean, std, logits = self.policy(first_t(states.reshape(N * (T + 1), -1), ()))
+        mean, std, logits = self.policy(e_states)  # the one online forward: M-step, KLs and group KL
         loss_c, d_c = mpo.gaussian_mstep_loss(mean, std, tm, ts, c_e, w_c, mpo.positive(self.duals.alpha_mean),
                                               mpo.positive(self.duals.alpha_std), cfg.epsilon_mean,
                                               cfg.epsilon_stddev, mask)
@@ -256,29 +257,30 @@ class MPOLearner:
         diag.update(d_c, **d_d)
         if group is not None:
             with torch.no_grad():
-                g_mean, g_std, g_logits = group(first_t(states, ()))
+                g_mean, g_std, g_logits = group(e_states)
             loss_g, d_g = mpo.group_kl_loss(mean, std, logits, g_mean, g_std, g_logits, cfg.group_kl_continuous,
                                             cfg.group_kl_discrete, cfg.group_kl_tolerance_continuous,
                                             cfg.group_kl_tolerance_discrete, mask)
             loss = loss + loss_g
             diag.update(d_g)
         diag["policy_loss"] = loss.detach()
-        params = list(self.policy.parameters()) + list(self.duals.parameters())
-        if self._apply(loss, [self.policy_opt, self.dual_opt], params):
+        if self._apply(loss, [self.policy_opt, self.dual_opt], self.policy.parameters()):
             self.counters["policy_steps"] += 1
             _polyak(self.target_policy, self.policy, 1.0 - cfg.tau_actor)  # tau_a = retention
         self._tick("mstep", t0)
         return diag
 
     def _apply(self, loss: torch.Tensor, optimisers: list[torch.optim.Optimizer], params) -> bool:
-        """Backward and step; a non-finite loss or gradient skips the step (weights untouched) and is counted."""
+        """Backward, clip `params`' gradient norm, step; a non-finite loss or gradient skips the step
+        (weights, optimiser state and duals untouched) and is counted."""
         for opt in optimisers:
             opt.zero_grad(set_to_none=True)
         ok = bool(torch.isfinite(loss))
         if ok:
             loss.backward()
             norm = nn.utils.clip_grad_norm_(list(params), self.cfg.grad_clip_norm)
-            ok = bool(torch.isfinite(norm))
+            grads = [p.grad for opt in optimisers for g in opt.param_groups for p in g["params"] if p.grad is not None]
+            ok = bool(torch.isfinite(norm)) and all(bool(torch.isfinite(g).all()) for g in grads)
         if not ok:
             for opt in optimisers:
                 opt.zero_grad(set_to_none=True)
