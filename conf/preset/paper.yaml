@@ -24,6 +24,7 @@ agent:
   group_kl_discrete: 0.6
   group_kl_continuous: 0.8
   replay_capacity: 300000
+  min_replay_size: 3072
 sharing:
   beta: 0.8
   regression_iterations: 300

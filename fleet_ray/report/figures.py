@@ -24,9 +24,11 @@ def _label(key: str) -> str:
     return LABELS.get(key, key)
 
 
+def _size_ticks(ax, sizes) -> None:
+    ax.set_xticks(sorted({int(n) for n in sizes}))
+
+
 def _save(fig, path: Path) -> Path:
-    for ax in fig.axes:
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -37,7 +39,7 @@ def plot_learning_curves(metrics: pd.DataFrame, title: str, path: Path) -> Path:
     """fig:scenario1results / scenario3results: per scheme (column) and metric (row), the fleet mean
     after each training route with the min-max band of the vehicles."""
     schemes = scheme_order(metrics["scheme"])
-    fig, axes = plt.subplots(len(CURVE_METRICS), len(schemes), figsize=(3.6 * len(schemes), 9),
+    fig, axes = plt.subplots(len(CURVE_METRICS), len(schemes), figsize=(max(6.0, 3.6 * len(schemes)), 9),
                              squeeze=False, sharex=True, sharey="row")
     for row, metric in enumerate(CURVE_METRICS):
         curve = learning_curve(metrics, metric)
@@ -48,6 +50,7 @@ def plot_learning_curves(metrics: pd.DataFrame, title: str, path: Path) -> Path:
             ax.plot(x, c["mean"], marker="o", ms=3, label="fleet mean")
             ax.fill_between(x, c["min"], c["max"], alpha=0.3, label="vehicle min-max")
             ax.grid(alpha=0.3)
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
             if row == 0:
                 ax.set_title(_label(scheme))
             if col == 0:
@@ -65,6 +68,7 @@ def plot_reward_vs_fleet_size(summary: pd.DataFrame, title: str, path: Path) -> 
     for scheme in scheme_order(summary["scheme"]):
         s = summary[summary["scheme"] == scheme].sort_values("fleet_size")
         ax.errorbar(s["fleet_size"], s["mean"], yerr=s["std"], marker="o", capsize=3, label=_label(scheme))
+    _size_ticks(ax, summary["fleet_size"])
     ax.set_xlabel("fleet size (vehicles)")
     ax.set_ylabel("mean reward per step")
     ax.grid(alpha=0.3)
@@ -82,6 +86,8 @@ def plot_update_cost(times: pd.DataFrame, title: str, path: Path) -> Path:
         lab = f"{_label(scheme)} ({kind.replace('_', ' ')})"
         axes[0].errorbar(s["fleet_size"], s["t_total_mean"], yerr=s["t_total_std"], marker="o", capsize=3, label=lab)
         axes[2].plot(s["fleet_size"], s["bytes_received"] / 1e6, marker="o", label=lab)
+    for ax in (axes[0], axes[2]):
+        _size_ticks(ax, times["fleet_size"])
     axes[0].set(xlabel="fleet size (vehicles)", ylabel="update time [s]", title="(a) update time")
     axes[2].set(xlabel="fleet size (vehicles)", ylabel="MB received per update", title="(c) data to coordinator")
     group = times[times["kind"] == "group_update"]
