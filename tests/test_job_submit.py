@@ -52,7 +52,7 @@ def _session_pids(sid: int) -> list[int]:
 
 def _stop_session(head: subprocess.Popen) -> None:
     """SIGTERM, then SIGKILL, every process of the head's session (started by us, by id)."""
-    for sig, grace in ((signal.SIGTERM, 15.0), (signal.SIGKILL, 5.0)):
+    for sig, grace in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
         for pid in _session_pids(head.pid):
             try:
                 os.kill(pid, sig)
