@@ -31,15 +31,7 @@ ConfigStore.instance().store(name=SCHEMA_NAME, node=RunConfig)
 
 def to_run_config(cfg: DictConfig) -> RunConfig:
     """The composed DictConfig as typed dataclasses; their __post_init__ validate every value."""
-    try:
-        run_cfg = OmegaConf.to_object(cfg)
-    except ConfigError:
-        raise
-    except Exception as exc:  # OmegaConf wraps errors raised while building the dataclasses
-        cause = exc.__cause__ or exc.__context__
-        if isinstance(cause, ConfigError):
-            raise cause from None
-        raise
+    run_cfg = OmegaConf.to_object(cfg)  # ConfigError from a __post_init__ propagates as is
     if not isinstance(run_cfg, RunConfig):
         raise ConfigError(f"config={type(run_cfg).__name__}: expected a RunConfig (is `{SCHEMA_NAME}` in the "
                           "defaults list?)")
