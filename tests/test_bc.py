@@ -60,7 +60,6 @@ def test_oem_clone_drives_like_the_oem_and_is_cached(oem_clone):
 
 
 def test_mpo_from_the_clone_does_not_degrade_it_badly(oem_clone):
-    torch.set_num_threads(1)
     cfg0, _, weights, report = oem_clone
     cfg = MPOConfig(**{**SMALL, "batch_size": 240, "num_batches": 10, "num_action_samples": 16})
     route = load_cycle(report["eval_route"])
@@ -82,3 +81,12 @@ def test_mpo_from_the_clone_does_not_degrade_it_badly(oem_clone):
     fresh = MPOLearner(env.observation_space, env.action_space, cfg, seed=0)
     assert evaluate(lambda o: fresh.act(o, greedy=True)[0], route, EnvConfig())["reward_per_step"] < \
         report["clone_reward_per_step"] - 0.1
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One torch thread (what a vehicle actor gets; 2 threads on the shared CI cores are slower), restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

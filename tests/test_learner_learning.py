@@ -23,7 +23,6 @@ def greedy_return(learner: MPOLearner, env_id: str, episodes: int = 5) -> float:
 
 
 def train(env_id: str, steps: int, every: int, **kw) -> tuple[float, float]:
-    torch.set_num_threads(1)  # CI machine is shared; one thread is also what a vehicle actor gets
     env = gym.make(env_id)
     cfg = MPOConfig(**{**dict(hidden_sizes=[64, 64], batch_size=240, num_batches=50, num_action_samples=16,
                              min_replay_size=500, actor_lr=3e-4, critic_lr=1e-3), **kw})
@@ -53,3 +52,12 @@ def test_cartpole_discrete_improves():
     start, end = train("CartPole-v1", steps=3000, every=100, num_batches=40)
     assert start < 40
     assert end > 75 and end > 3 * start, (start, end)
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One torch thread (what a vehicle actor gets; 2 threads on the shared CI cores are slower), restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
