@@ -21,10 +21,10 @@ import torch
 from torch.nn import functional as F
 
 from fleet_ray.agents.config import MPOConfig
-from fleet_ray.agents.networks import ActionSpec, PolicyNet
+from fleet_ray.agents.networks import ActionSpec, PolicyNet, obs_normalisation, set_obs_normalisation
 from fleet_ray.validation import require
 
-BC_VERSION = 1  # bump when the cloning procedure changes (invalidates caches)
+BC_VERSION = 2  # bump when the cloning procedure changes (invalidates caches); 2: data-fitted obs normalisation
 
 
 def collect_teacher_states(teacher: Callable[[np.ndarray], Any], make_env: Callable[[int], gym.Env],
@@ -100,6 +100,9 @@ def clone_policy(obs_space: gym.spaces.Box, action_space: gym.Space, cfg: MPOCon
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         net = PolicyNet(obs_space, spec, cfg.hidden_sizes)
+        # Normalise inputs by the teacher's state statistics, not the observation bounds; the buffers
+        # travel with the weights, and MPOLearner.load_policy_weights hands them to its critic.
+        set_obs_normalisation(net, *obs_normalisation(states[train]))
         opt = torch.optim.Adam(net.parameters(), lr=cfg.bc_lr)
         s, c, d = (torch.as_tensor(x[train]) for x in (states, a_cont, a_disc))
         weights = None

@@ -22,7 +22,7 @@ from torch.nn import functional as F
 
 from fleet_ray.agents import mpo
 from fleet_ray.agents.config import MPOConfig
-from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet
+from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet, set_obs_normalisation
 from fleet_ray.agents.replay import ReplayBuffer, _rng_state_in, _rng_state_out
 from fleet_ray.agents.retrace import retrace_targets
 from fleet_ray.core import GroupPolicy
@@ -298,9 +298,13 @@ class MPOLearner:
         return cpu_copy(self.critic.state_dict())
 
     def load_policy_weights(self, weights: Mapping[str, torch.Tensor]) -> None:
-        """Set the policy, the target policy (= the M-step reference) and the acting copy to `weights`."""
+        """Set the policy, the target policy (= the M-step reference) and the acting copy to `weights`;
+        the critics take over the policy's observation normalisation (docs/learner.md)."""
         for net in {id(n): n for n in (self.policy, self.target_policy, self.actor)}.values():
             net.load_state_dict(weights)
+        if "obs_centre" in weights and "obs_half" in weights:
+            for net in (self.critic, self.target_critic):
+                set_obs_normalisation(net, weights["obs_centre"], weights["obs_half"])
 
     def state_dict(self) -> dict[str, Any]:
         """Networks, targets, optimisers, duals, counters and RNGs (not the buffer: see buffer.state_dict)."""

@@ -84,6 +84,26 @@ def _obs_scaler(space: gym.spaces.Box) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.as_tensor(centre, dtype=torch.float32), torch.as_tensor(half, dtype=torch.float32)
 
 
+def obs_normalisation(states: np.ndarray, min_half: float = 1e-2) -> tuple[torch.Tensor, torch.Tensor]:
+    """Centre and half-range from data: per-feature mean and standard deviation (floored at min_half).
+
+    The bounds-based default suits observations that fill their range; where the informative values
+    occupy a small part of it (the powertrain's A, A_des: bounds +-6 m/s^2, typical |x| < 0.5) the
+    bounds squeeze them to ~0.05 against O(1) action inputs and the critic cannot resolve them
+    (docs/learner.md, "Observation normalisation").
+    """
+    x = np.asarray(states, np.float64).reshape(len(states), -1)
+    return (torch.as_tensor(x.mean(0), dtype=torch.float32),
+            torch.as_tensor(np.maximum(x.std(0), min_half), dtype=torch.float32))
+
+
+def set_obs_normalisation(net: nn.Module, centre: torch.Tensor, half: torch.Tensor) -> None:
+    """Overwrite a PolicyNet's / CriticNet's observation normalisation buffers (in place)."""
+    with torch.no_grad():
+        net.obs_centre.copy_(torch.as_tensor(centre, dtype=torch.float32))
+        net.obs_half.copy_(torch.as_tensor(half, dtype=torch.float32))
+
+
 def mlp(in_dim: int, hidden: list[int]) -> nn.Sequential:
     layers: list[nn.Module] = []
     for i, width in enumerate(hidden):
