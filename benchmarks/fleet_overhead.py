@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -37,7 +38,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=256)
     args = ap.parse_args()
     cpus = os.cpu_count() or 1
-    per_actor = round(cpus / (args.size + 1), 3)
+    per_actor = math.floor(1000 * cpus / (args.size + 1)) / 1000  # every actor must fit
     cfg = RunConfig(
         algo="shared", seed=0,
         scenario=ScenarioConfig(name="s2_suburban", n_synth_routes=10, route_length_s=args.route_length),

@@ -74,3 +74,12 @@ def test_killed_vehicle_actor_is_restarted_and_the_run_completes(tmp_path, bc_ca
     assert sorted(m[m.vehicle == 0].route_idx) == [0, 1, 2]
     assert summary["actor_restarts"] >= 1
     assert int((tmp_path / "checkpoints" / "vehicle_0" / "actor.pid").read_text()) != killed["pid"]
+
+
+def test_a_fleet_that_does_not_fit_the_local_cpus_is_refused(tmp_path, bc_cache, ray_runtime):
+    from fleet_ray.validation import ConfigError
+
+    cfg = tiny_config("shared", bc_cache, mode="local")
+    cfg.ray.num_cpus_per_vehicle = 1.5  # 2 x 1.5 + 0.25 > the runtime's CPUs
+    with pytest.raises(ConfigError, match=r"ray.num_cpus_per_vehicle=1.5: 2 vehicles \+ coordinator .* need 3.25 CPUs"):
+        run(cfg, tmp_path, quiet=True)

@@ -84,7 +84,6 @@ class Coordinator:
                 self.learner.ingest(batch)
             diag = dict(self.learner.update(), kind="central_update", n_agents=self.cfg.fleet.size)
             policy = self.learner.policy()
-            diag.setdefault("bytes_received", 0)
         diag.setdefault("t_total_s", time.perf_counter() - t0)
         diag["bytes_sent"] = state_dict_nbytes(policy.weights)
         diag["cpu_s"] = time.process_time() - c0

@@ -23,6 +23,7 @@ from fleet_ray.core import GroupPolicy
 from fleet_ray.fleet.checkpoint import CheckpointDir
 from fleet_ray.fleet.coordinator import Coordinator
 from fleet_ray.fleet.vehicle import SegmentOutput, Vehicle
+from fleet_ray.validation import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -146,6 +147,21 @@ def _await_restart(actor: Any, timeout_s: float = 300.0) -> int:
         time.sleep(0.5)
 
 
+def check_fits(cfg: RunConfig) -> None:
+    """Refuse, before creating actors, a local fleet whose CPU shares exceed the runtime's CPUs
+    (Ray would wait forever for the actor that does not fit). A cluster may autoscale: no check."""
+    rc = cfg.ray
+    if rc.mode != "local":
+        return
+    coordinator = rc.num_cpus_coordinator if cfg.algo != "individual" else 0.0
+    need = rc.num_cpus_per_vehicle * cfg.fleet.size + coordinator
+    have = float(ray.cluster_resources().get("CPU", 0.0))
+    if need > have + 1e-9:
+        raise ConfigError(
+            f"ray.num_cpus_per_vehicle={rc.num_cpus_per_vehicle}: {cfg.fleet.size} vehicles + coordinator "
+            f"({coordinator}) need {need:g} CPUs, expected at most the {have:g} CPUs of the local Ray runtime")
+
+
 def run_ray(cfg: RunConfig, run_dir: Path, init_policy: dict, spaces: tuple, routes_done: dict[int, int],
             on_route: Callable, on_coordinator: Callable) -> dict[str, float]:
     """Drive the fleet on Ray until every vehicle has done cfg.fleet.num_routes.
@@ -156,6 +172,7 @@ def run_ray(cfg: RunConfig, run_dir: Path, init_policy: dict, spaces: tuple, rou
     t0 = time.perf_counter()
     started = init_ray(rc)
     try:
+        check_fits(cfg)
         coordinator = None
         if cfg.algo != "individual":
             coordinator = ray.remote(num_cpus=rc.num_cpus_coordinator, num_gpus=rc.num_gpus_coordinator,
