@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import time
 import os
 import tempfile
 from pathlib import Path
@@ -51,13 +52,16 @@ def main() -> None:
         bc_cache_dir=str(Path(tempfile.gettempdir()) / "fleet_ray_bench_bc"),
     )
     with tempfile.TemporaryDirectory() as d:
+        c0 = time.process_time()
         s = run(cfg, Path(d) / "run", quiet=True)
+        driver_cpu = time.process_time() - c0  # BC (cached), outputs, ray.wait: the driver's share
     loop, busy = s["loop_s"], s["busy_cpu_s"]
     print(json.dumps({
         "benchmark": "fleet_overhead", "fleet_size": args.size, "routes_per_vehicle": args.routes,
         "route_length_s": args.route_length, "cpus": cpus,
         "loop_wall_s": round(loop, 3), "startup_s": round(s["startup_s"], 3), "busy_cpu_s": round(busy, 3),
         "overhead_share": round(1.0 - busy / (loop * cpus), 4),
+        "driver_cpu_s_whole_run": round(driver_cpu, 3),
         "bytes_moved_per_route": int(s["bytes_moved"] / max(1, args.size * args.routes)),
         "target_overhead_share": 0.05,
     }))
