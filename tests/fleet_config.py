@@ -3,18 +3,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pytest
-
 from fleet_ray.agents.config import MPOConfig
 from fleet_ray.config import FleetConfig, RayConfig, RunConfig
 from fleet_ray.routes.config import ScenarioConfig
 from fleet_ray.sharing.config import SharingConfig
-
-
-@pytest.fixture(scope="session")
-def bc_cache(tmp_path_factory) -> Path:
-    """One behaviour-cloning cache for the whole session (clone once, reuse everywhere)."""
-    return tmp_path_factory.getbasetemp() / "bc_cache"
 
 
 def tiny_config(algo: str, bc_cache: Path, mode: str = "serial", num_routes: int = 2, size: int = 2,

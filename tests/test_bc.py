@@ -82,11 +82,3 @@ def test_mpo_from_the_clone_does_not_degrade_it_badly(oem_clone):
     assert evaluate(lambda o: fresh.act(o, greedy=True)[0], route, EnvConfig())["reward_per_step"] < \
         report["clone_reward_per_step"] - 0.1
 
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """One torch thread (what a vehicle actor gets; 2 threads on the shared CI cores are slower), restored after."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)

@@ -2,18 +2,16 @@
 from __future__ import annotations
 
 import logging
-from pathlib import Path
-
 import pandas as pd
 import pytest
 import torch
 
-from fleet_ray.config import FleetConfig, RayConfig, RunConfig, SCHEMES
+from fleet_ray.config import SCHEMES
 from fleet_ray.fleet import run
 from fleet_ray.fleet.checkpoint import CheckpointDir, CheckpointError, load
 from fleet_ray.fleet.vehicle import Vehicle
 from fleet_ray.validation import ConfigError
-from fleet_config import bc_cache, tb_tags, tiny_config  # noqa: F401  (bc_cache is a fixture)
+from fleet_config import tb_tags, tiny_config
 
 
 # ----- checkpoints ----------------------------------------------------------------------

@@ -11,7 +11,7 @@ import pytest
 
 from fleet_ray.config import SCHEMES
 from fleet_ray.fleet import run
-from fleet_config import bc_cache, tb_tags, tiny_config  # noqa: F401  (bc_cache is a fixture)
+from fleet_config import tb_tags, tiny_config
 
 pytestmark = pytest.mark.ray
 

@@ -11,21 +11,12 @@ from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet
 from fleet_ray.core import AgentContribution, state_dict_nbytes
 from fleet_ray.sharing import GroupPolicyLearner, SharingConfig
 from fleet_ray.sharing.batched import evaluate_agents, onehot, sample_value_actions, stack_state_dicts
-from fleet_ray.sharing.distill import advantage_weights
 from fleet_ray.validation import ConfigError
 
 OBS = gym.spaces.Box(np.array([0, -3, -3, 1, -3, 1], np.float32), np.array([30, 3, 3, 10, 3, 10], np.float32))
 ACT = gym.spaces.Tuple((gym.spaces.Box(-18e3, 18e3, (1,), np.float32), gym.spaces.Discrete(3)))
 SPEC = ActionSpec.from_space(ACT)
 
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Tiny networks: a second thread only waits on the (shared) other core."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def random_contribution(i: int, hidden: list[int], b: int, rng: np.random.Generator) -> AgentContribution:

@@ -2,9 +2,7 @@
 and CartPole-v1 (discrete) within a CI-sized budget. A learner with a broken E-step, M-step or
 critic stays at its starting return (Pendulum about -1200, CartPole about 10)."""
 import gymnasium as gym
-import numpy as np
 import pytest
-import torch
 
 from fleet_ray.agents import MPOConfig, MPOLearner
 
@@ -53,11 +51,3 @@ def test_cartpole_discrete_improves():
     assert start < 40
     assert end > 75 and end > 3 * start, (start, end)
 
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """One torch thread (what a vehicle actor gets; 2 threads on the shared CI cores are slower), restored after."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)

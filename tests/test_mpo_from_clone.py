@@ -8,8 +8,6 @@ turned the greedy policy into up/down hunting (~500 shifts/km, reward/step -0.51
 from __future__ import annotations
 
 import numpy as np
-import pytest
-import torch
 
 from fleet_ray.agents import MPOLearner
 from fleet_ray.agents.bc import clone_oem_policy
@@ -22,13 +20,6 @@ from fleet_ray.routes.scenarios import build_scenario
 ROUTE_S = 2500.0
 UPDATE_EVERY = 1250  # steps (625 s, the quick preset's update interval)
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def greedy_rollout(learner: MPOLearner, route, env_cfg: EnvConfig) -> dict[str, float]:

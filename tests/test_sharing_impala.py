@@ -3,7 +3,6 @@ import io
 
 import gymnasium as gym
 import numpy as np
-import pytest
 import torch
 
 from fleet_ray.agents import MPOConfig, MPOLearner
@@ -14,13 +13,6 @@ ACT = gym.spaces.Tuple((gym.spaces.Box(-1.0, 1.0, (1,), np.float32), gym.spaces.
 CFG = dict(hidden_sizes=[16, 16], batch_size=24, num_batches=2, num_action_samples=3, min_replay_size=32,
            replay_capacity=1000)
 
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def trajectory(n: int, seed: int) -> dict[str, np.ndarray]:
