@@ -18,7 +18,6 @@ import numpy as np
 import torch
 
 from fleet_ray.agents import MPOLearner
-from fleet_ray.agents.networks import ActionSpec
 from fleet_ray.config import RunConfig
 from fleet_ray.core import AgentContribution, GroupPolicy, state_dict_nbytes
 from fleet_ray.env import PowertrainEnv, evaluate
@@ -66,7 +65,6 @@ class Vehicle:
         self.scheme = cfg.algo
         self.scenario = build_scenario(cfg.scenario, cfg.fleet.size)
         probe = PowertrainEnv(self.scenario.eval_route, cfg.env, randomize=False)
-        self.spec = ActionSpec.from_space(probe.action_space)
         self.learner = MPOLearner(probe.observation_space, probe.action_space, cfg.agent,
                                   seed=vehicle_seed(cfg.seed, vehicle_id))
         self.learner.load_policy_weights(init_policy)
@@ -79,6 +77,7 @@ class Vehicle:
         self._ckpt = CheckpointDir(Path(checkpoint_dir)) if checkpoint_dir else None
         self._env: PowertrainEnv | None = None
         self.restored_from: int | None = self.restore()
+        self._cursor = self.learner.buffer.total  # replay-buffer index up to which experience was sent
 
     # ----- one training route -------------------------------------------------------------
     def start_route(self, central: GroupPolicy | None = None) -> str:
@@ -99,9 +98,6 @@ class Vehicle:
             self.group = group
         env, learner, cfg = self._env, self.learner, self.cfg
         n = min(self._steps_left, int(round(cfg.fleet.update_interval_s / cfg.env.dt)))
-        record = SENDS_EXPERIENCE[self.scheme]
-        buf: dict[str, list] = {k: [] for k in ("obs", "a_cont", "a_disc", "reward", "next_obs",
-                                                "terminated", "truncated", "logp")} if record else {}
         obs = self._obs
         c0 = time.process_time()
         for _ in range(n):
@@ -109,12 +105,6 @@ class Vehicle:
             next_obs, reward, terminated, truncated, info = env.step(action)
             truncated = truncated or (self._steps_left == 1)
             learner.observe(obs, action, reward, next_obs, terminated, truncated, logp)
-            if record:
-                a_cont, a_disc = self.spec.from_env(action)
-                for k, v in (("obs", obs), ("a_cont", a_cont), ("a_disc", a_disc), ("reward", reward),
-                             ("next_obs", next_obs), ("terminated", terminated), ("truncated", truncated),
-                             ("logp", logp)):
-                    buf[k].append(v)
             self._steps_left -= 1
             if terminated or truncated:
                 self.collisions += int(bool(info.get("collision", False)))
@@ -126,9 +116,8 @@ class Vehicle:
         self._obs = obs
         self.sim_time_s += n * cfg.env.dt
         out = SegmentOutput(self.id, n, self._steps_left <= 0, sim_cpu_s=time.process_time() - c0)
-        if record:
-            out.experience = {k: np.asarray(v, dtype=np.float32 if k not in ("a_disc",) else np.int64)
-                              for k, v in buf.items()}
+        if SENDS_EXPERIENCE[self.scheme]:  # this segment's transitions, straight from the replay buffer
+            out.experience, self._cursor = learner.export_transitions(self._cursor)
             out.bytes_sent += int(sum(a.nbytes for a in out.experience.values()))
         if LEARNS_LOCALLY[self.scheme]:
             c1 = time.process_time()
