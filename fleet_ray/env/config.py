@@ -63,7 +63,6 @@ class EnvConfig:
         require_interval("env.headway_range_s", self.headway_range_s, 0.5, 10.0)
         require_interval("env.s0_range_m", self.s0_range_m, 0.5, 50.0)
         require(self.speed_noise_std >= 0, "env.speed_noise_std", self.speed_noise_std, "a number >= 0")
-        require_positive("env.dt", self.dt)
         require_range("env.frontal_area_m2", self.frontal_area_m2, 1.0, 20.0)
         require_range("env.drag_coefficient", self.drag_coefficient, 0.1, 2.0)
         require_range("env.rolling_coefficient", self.rolling_coefficient, 0.001, 0.05)
