@@ -45,7 +45,7 @@ def test_clone_continuous_teacher_torque_mae_small():
 def oem_clone(tmp_path_factory):
     cache = tmp_path_factory.mktemp("bc")
     cfg = MPOConfig(**SMALL)
-    weights, report = clone_oem_policy(EnvConfig(), cfg, seed=0, cache_dir=cache, num_steps=20_000, epochs=12)
+    weights, report, critic = clone_oem_policy(EnvConfig(), cfg, seed=0, cache_dir=cache, num_steps=20_000, epochs=12)
     return cfg, cache, weights, report
 
 
@@ -55,7 +55,7 @@ def test_oem_clone_drives_like_the_oem_and_is_cached(oem_clone):
     assert report["shift_recall"] > 0.3 and report["torque_mae_normalised"] < 0.05, report
     assert report["clone_reward_per_step"] > report["oem_reward_per_step"] - 0.05, report
     assert report["clone_distance_km"] > 0.95 * report["oem_distance_km"], report
-    again, rep2 = clone_oem_policy(EnvConfig(), cfg, seed=0, cache_dir=cache, num_steps=20_000, epochs=12)
+    again, rep2, _ = clone_oem_policy(EnvConfig(), cfg, seed=0, cache_dir=cache, num_steps=20_000, epochs=12)
     assert rep2["cached"] == 1.0 and all(torch.equal(weights[k], again[k]) for k in weights)
 
 

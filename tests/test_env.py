@@ -37,7 +37,7 @@ def test_gymnasium_checker_passes_and_env_is_registered():
     obs, _ = made.reset(seed=3)
     assert made.observation_space.contains(obs)
     assert np.all(np.isfinite(made.observation_space.low)) and np.all(np.isfinite(made.observation_space.high))
-    assert obs.shape == (6,) and obs.dtype == np.float32
+    assert obs.shape == (11,) and obs.dtype == np.float32
 
 
 def test_coast_down_matches_independent_rk4_within_one_percent():

@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 from fleet_ray.env import EnvConfig, OEMController, PowertrainEnv, evaluate
+from fleet_ray.env.oem import REFERENCE, SHIPPED, Calibration
+from fleet_ray.validation import ConfigError
 from fleet_ray.routes import list_cycles, load_cycle
 
 
@@ -55,8 +57,8 @@ def test_oem_actions_are_in_the_action_space(oem):
             break
 
 
-def test_shift_table_rules(oem):
-    cfg = EnvConfig()
+def test_shift_table_rules():
+    cfg, oem = EnvConfig(), OEMController(calibration=REFERENCE)
     assert oem.gear_change(0.0, 0.5, 6) == -1  # stopped in 6th: go down
     assert oem.gear_change(0.0, 0.5, 1) == 0  # first gear is the floor
     assert oem.gear_change(22.0, 0.0, 10) == 0  # cruising in top gear
@@ -75,3 +77,20 @@ def test_torque_follows_demand_and_saturates(oem):
     assert oem.wheel_torque(20.0, 0.0, -6.0, -6.0, 10) == -EnvConfig().max_wheel_torque_nm
     tq, shift = oem.act(np.array([20.0, 0.0, 0.2, 10, 0.2, 10], np.float32))
     assert tq.dtype == np.float32 and tq.shape == (1,) and shift in (0, 1, 2)
+
+
+def test_shipped_calibration_holds_gears_longer_than_the_reference():
+    shipped, ref = OEMController(calibration=SHIPPED), OEMController(calibration=REFERENCE)
+    # ~1,550 rpm in 6th while cruising: the reference table upshifts (1,350), the shipped one holds (1,750)
+    v = 1550.0 / ref._rpm_per_mps[6]
+    assert ref.gear_change(v, 0.0, 6) == 1 and shipped.gear_change(v, 0.0, 6) == 0
+    route = load_cycle("truck_regional_delivery_18t")
+    assert evaluate(shipped, route)["mpg"] < evaluate(ref, route)["mpg"]
+
+
+@pytest.mark.parametrize("bad", [dict(upshift_rpm=(500.0, 1500.0)), dict(downshift_rpm=(1400.0, 1500.0)),
+                                 dict(feedback_gain=-0.1)])
+def test_calibration_rejects_bad_values(bad):
+    kw = dict(upshift_rpm=(1350.0, 1750.0), downshift_rpm=(950.0, 1150.0), feedback_gain=0.25) | bad
+    with pytest.raises(ConfigError, match=next(iter(bad))):
+        Calibration(**kw)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 from pathlib import Path
 from typing import Any, Callable
 
@@ -21,10 +22,13 @@ import torch
 from torch.nn import functional as F
 
 from fleet_ray.agents.config import MPOConfig
-from fleet_ray.agents.networks import ActionSpec, PolicyNet, obs_normalisation, set_obs_normalisation
+from fleet_ray.agents.networks import (MASKED_LOGIT, ActionSpec, PolicyNet, obs_normalisation, set_action_mask_index,
+                                       set_obs_normalisation)
 from fleet_ray.validation import require
 
-BC_VERSION = 2  # bump when the cloning procedure changes (invalidates caches); 2: data-fitted obs normalisation
+# Bump when the cloning procedure changes (invalidates caches). 2: data-fitted obs normalisation;
+# 3: engine-speed features, masked gear actions, label smoothing over operable actions, warmed-up critic.
+BC_VERSION = 3
 
 
 def collect_teacher_states(teacher: Callable[[np.ndarray], Any], make_env: Callable[[int], gym.Env],
@@ -62,7 +66,14 @@ def bc_loss(mean: torch.Tensor, std: torch.Tensor, logits: torch.Tensor, a_cont:
         loss = loss + (0.5 * ((a_cont - mean) / bc_std) ** 2).sum(-1).mean()
         loss = loss + ((torch.log(std) - np.log(bc_std)) ** 2).sum(-1).mean()
     if logits.shape[-1]:
-        loss = loss + F.cross_entropy(logits, a_disc, weight=class_weights, label_smoothing=smoothing)
+        # Label smoothing spreads `smoothing` over the *operable* actions only (masked logits are
+        # MASKED_LOGIT and carry no gradient); class weights w[label] as in F.cross_entropy.
+        operable = (logits > 0.5 * MASKED_LOGIT).float()
+        target = (1.0 - smoothing) * F.one_hot(a_disc, logits.shape[-1]).float() \
+            + smoothing * operable / operable.sum(-1, keepdim=True)
+        nll = -(target * F.log_softmax(logits, -1) * operable).sum(-1)
+        w = class_weights[a_disc] if class_weights is not None else torch.ones_like(nll)
+        loss = loss + (w * nll).sum() / w.sum()
     return loss
 
 
@@ -88,8 +99,11 @@ def agreement(net: PolicyNet, spec: ActionSpec, states: np.ndarray, a_cont: np.n
 def clone_policy(obs_space: gym.spaces.Box, action_space: gym.Space, cfg: MPOConfig,
                  teacher: Callable[[np.ndarray], Any], make_env: Callable[[int], gym.Env], seed: int,
                  num_steps: int, epochs: int, batch_size: int = 256, noise: float = 0.1,
-                 holdout: float = 0.1) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
-    """Fit a PolicyNet to the teacher; returns (policy weights on CPU, agreement report on held-out states)."""
+                 holdout: float = 0.1, action_mask_index: tuple[int, ...] | None = None
+                 ) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
+    """Fit a PolicyNet to the teacher; returns (policy weights on CPU, agreement report on held-out states).
+
+    action_mask_index: see networks.set_action_mask_index (the teacher must only pick operable actions)."""
     require(num_steps >= 10, "num_steps", num_steps, ">= 10")
     require(epochs >= 1, "epochs", epochs, ">= 1")
     spec = ActionSpec.from_space(action_space)
@@ -103,6 +117,8 @@ def clone_policy(obs_space: gym.spaces.Box, action_space: gym.Space, cfg: MPOCon
         # Normalise inputs by the teacher's state statistics, not the observation bounds; the buffers
         # travel with the weights, and MPOLearner.load_policy_weights hands them to its critic.
         set_obs_normalisation(net, *obs_normalisation(states[train]))
+        if action_mask_index is not None:
+            set_action_mask_index(net, action_mask_index)
         opt = torch.optim.Adam(net.parameters(), lr=cfg.bc_lr)
         s, c, d = (torch.as_tensor(x[train]) for x in (states, a_cont, a_disc))
         weights = None
@@ -133,15 +149,50 @@ def bc_cache_key(env_cfg: Any, cfg: MPOConfig, seed: int, num_steps: int, epochs
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def warm_critic(weights: dict[str, torch.Tensor], cfg: MPOConfig, make_env: Callable[[int], gym.Env], seed: int,
+                num_steps: int, critic_steps: int) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
+    """Policy evaluation of a starting policy: roll it out as a vehicle would (stochastic, num_steps
+    transitions), then `critic_steps` Retrace critic steps towards its own value, no policy step.
+
+    Why (docs/learner.md, "Critic warm-up"): a fresh critic needs ~1/(tau_c (1 - gamma^T)) ~ 1,700
+    steps before its values mean anything, and a policy that follows it earlier follows noise."""
+    from fleet_ray.agents.learner import MPOLearner
+
+    probe = make_env(0)
+    learner = MPOLearner(probe.observation_space, probe.action_space, cfg, seed=seed)
+    learner.load_policy_weights(weights)
+    rng = np.random.default_rng(seed + 7)
+    episode = 0
+    while learner.num_transitions < num_steps:
+        env = make_env(seed * 100_003 + 50_000 + episode)
+        obs, _ = env.reset(seed=int(rng.integers(2 ** 31)))
+        done = False
+        while not done and learner.num_transitions < num_steps:
+            action, logp = learner.act(obs)
+            nxt, reward, terminated, truncated, _ = env.step(action)
+            truncated = truncated or learner.num_transitions == num_steps - 1
+            learner.observe(obs, action, reward, nxt, terminated, truncated, logp)
+            obs, done = nxt, terminated or truncated
+        episode += 1
+    diag: dict[str, float] = {}
+    for start in range(0, critic_steps, 100):
+        diag = learner.update(num_batches=min(100, critic_steps - start), policy_step=False)
+    return learner.critic_weights(), {f"critic_warmup_{k}": float(v) for k, v in diag.items()
+                                      if k in ("critic_loss", "q_mean", "target_mean")}
+
+
 def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | Path | None,
                      num_steps: int = 40_000, epochs: int = 20, eval_route: str = "truck_regional_delivery_18t"
-                     ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """Clone fleet_ray.env.OEMController on the shipped truck cycles (randomised episodes), cached on disk.
+                     ) -> tuple[dict[str, torch.Tensor], dict[str, Any], dict[str, torch.Tensor] | None]:
+    """Clone fleet_ray.env.OEMController (its shipped calibration) on the shipped truck cycles
+    (randomised episodes) and warm a critic up on the clone's own rollouts; cached on disk.
 
-    The report holds the teacher agreement and `evaluate()` metrics of the OEM controller and of the
-    greedy clone on `eval_route` (keys `oem_*`, `clone_*`).
+    Returns (policy weights, report, critic weights or None when cfg.bc_critic_steps = 0). The report
+    holds the teacher agreement and `evaluate()` metrics of the OEM controller and of the greedy
+    clone on `eval_route` (keys `oem_*`, `clone_*`) and the critic warm-up's final losses.
     """
     from fleet_ray.env import OEMController, evaluate, make_env
+    from fleet_ray.env.environment import GEAR_ACTION_MASK_OBS
     from fleet_ray.routes import list_cycles, load_cycle
 
     path = None
@@ -149,7 +200,7 @@ def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | P
         path = Path(cache_dir) / f"oem_clone_{bc_cache_key(env_cfg, cfg, seed, num_steps, epochs)}.pt"
         if path.exists():
             saved = torch.load(path, weights_only=True)
-            return saved["weights"], dict(saved["report"], cached=1.0)
+            return saved["weights"], dict(saved["report"], cached=1.0), saved["critic"]
     cycles = [c for c in list_cycles() if c.startswith("truck_")]
     routes = [load_cycle(c) for c in cycles]
     oem = OEMController(env_cfg)
@@ -159,7 +210,7 @@ def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | P
         return make_env(routes[i % len(routes)], env_cfg, randomize=True, seed=i)
 
     weights, report = clone_policy(probe.observation_space, probe.action_space, cfg, oem.act, env_for, seed,
-                                   num_steps, epochs)
+                                   num_steps, epochs, action_mask_index=GEAR_ACTION_MASK_OBS)
     net = PolicyNet(probe.observation_space, ActionSpec.from_space(probe.action_space), cfg.hidden_sizes)
     net.load_state_dict(weights)
     spec = net.spec
@@ -173,9 +224,13 @@ def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | P
     report.update({f"oem_{k}": float(v) for k, v in evaluate(oem.act, route, env_cfg).items()})
     report.update({f"clone_{k}": float(v) for k, v in evaluate(clone_greedy, route, env_cfg).items()})
     report.update(eval_route=eval_route, cached=0.0)
+    critic = None
+    if cfg.bc_critic_steps > 0:
+        critic, warm = warm_critic(weights, cfg, env_for, seed, num_steps, cfg.bc_critic_steps)
+        report.update(warm)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        torch.save({"weights": weights, "report": report}, tmp)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")  # two runs may clone the same key at once
+        torch.save({"weights": weights, "report": report, "critic": critic}, tmp)
         tmp.replace(path)
-    return weights, report
+    return weights, report, critic

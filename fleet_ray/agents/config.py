@@ -29,6 +29,11 @@ class MPOConfig:
     group_kl_continuous: float = 0.8  # lambda_c, paper Eq. (agent)
     group_kl_tolerance_discrete: float = 0.05  # eps_g_d: free KL band of the gear part before lambda_d applies
     group_kl_tolerance_continuous: float = 0.05  # eps_g_mu: free KL band of the torque part before lambda_c applies
+    # Trust region around the starting policy (the anchor; docs/learner.md): E KL(pi_0 || pi) per part.
+    # 0 switches a part's bound off (the paper's plain MPO).
+    anchor_kl_continuous: float = 0.005
+    anchor_kl_discrete: float = 0.1
+    init_alpha_anchor: float = 1.0
     init_temperature: float = 1.0  # eta_c, eta_d at start
     init_alpha_mean: float = 1.0  # Lagrange multipliers at start (Acme defaults)
     init_alpha_stddev: float = 10.0
@@ -37,6 +42,9 @@ class MPOConfig:
     bc_label_smoothing: float = 0.05  # behaviour cloning: gear labels smoothed (keeps exploration)
     bc_lr: float = 1e-3
     bc_class_weight_power: float = 0.25  # behaviour cloning: gear class weights frequency^-p (rare shifts count more)
+    # Critic warm-up: critic-only (policy-evaluation) steps on the clone's own rollouts before any
+    # vehicle starts learning; cached with the clone (docs/learner.md, "Critic warm-up"). 0 = off.
+    bc_critic_steps: int = 3000
     replay_capacity: int = 300_000
     min_replay_size: int = 256
     grad_clip_norm: float = 40.0
@@ -65,6 +73,10 @@ class MPOConfig:
                 self.group_kl_tolerance_discrete, ">= 0")
         require(self.group_kl_tolerance_continuous >= 0, "agent.group_kl_tolerance_continuous",
                 self.group_kl_tolerance_continuous, ">= 0")
+        for name in ("anchor_kl_continuous", "anchor_kl_discrete"):
+            require(getattr(self, name) >= 0, f"agent.{name}", getattr(self, name), "a KL bound >= 0 (0 = off)")
+        require_positive("agent.init_alpha_anchor", self.init_alpha_anchor)
+        require(self.bc_critic_steps >= 0, "agent.bc_critic_steps", self.bc_critic_steps, "an integer >= 0")
         require_range("agent.bc_label_smoothing", self.bc_label_smoothing, 0.0, 1.0)
         require(self.min_replay_size >= self.retrace_steps, "agent.min_replay_size", self.min_replay_size,
                 f">= retrace_steps ({self.retrace_steps})")

@@ -73,6 +73,7 @@ class Duals(nn.Module):
         self.alpha_mean = nn.Parameter(torch.full((n_cont,), inv(cfg.init_alpha_mean)))
         self.alpha_std = nn.Parameter(torch.full((n_cont,), inv(cfg.init_alpha_stddev)))
         self.alpha_discrete = nn.Parameter(torch.tensor(inv(cfg.init_alpha_discrete)))
+        self.alpha_anchor = nn.Parameter(torch.full((2,), inv(cfg.init_alpha_anchor)))  # (torque, gear)
 
 
 class MPOLearner:
@@ -89,6 +90,8 @@ class MPOLearner:
         self.target_policy = copy.deepcopy(self.policy).requires_grad_(False)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.group_net = copy.deepcopy(self.policy).requires_grad_(False)
+        # The starting policy pi_0 the anchor trust region is measured from (set_anchor); None = no anchor.
+        self.anchor_net: PolicyNet | None = None
         self.duals = Duals(self.spec.n_cont, cfg).to(self.device)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
         self.policy_opt = torch.optim.Adam(self.policy.parameters(), lr=cfg.actor_lr)
@@ -148,8 +151,13 @@ class MPOLearner:
         return self.buffer.sample_states(n)
 
     # -------------------------------------------------------------------------------- learning
-    def update(self, group_policy: GroupPolicy | None = None, num_batches: int | None = None) -> dict[str, float]:
-        """n batches, each a critic step then a policy step; diagnostics averaged over batches."""
+    def update(self, group_policy: GroupPolicy | None = None, num_batches: int | None = None,
+               policy_step: bool = True) -> dict[str, float]:
+        """n batches, each a critic step then a policy step; diagnostics averaged over batches.
+
+        policy_step=False is policy evaluation: critic steps only, towards the Retrace value of the
+        (unchanged) target policy; used to warm the critic up on the starting policy's own experience
+        before the policy follows it (docs/learner.md, "Critic warm-up")."""
         if len(self.buffer) < self.cfg.min_replay_size:
             return {"skipped_update": 1.0, "num_transitions": float(len(self.buffer))}
         start, skipped0 = time.perf_counter(), self.counters["skipped_steps"]
@@ -159,7 +167,7 @@ class MPOLearner:
             group = self.group_net
         diags: list[dict[str, torch.Tensor]] = []
         for _ in range(self.cfg.num_batches if num_batches is None else num_batches):
-            diags.append(self._learn_batch(group))
+            diags.append(self._learn_batch(group, policy_step))
         self.counters["updates"] += 1
         if self.actor is not self.policy:
             self.actor.load_state_dict(self.policy.state_dict())
@@ -178,7 +186,7 @@ class MPOLearner:
         self.profile[phase] = self.profile.get(phase, 0.0) + now - t0
         return now
 
-    def _learn_batch(self, group: PolicyNet | None) -> dict[str, torch.Tensor]:
+    def _learn_batch(self, group: PolicyNet | None, policy_step: bool = True) -> dict[str, torch.Tensor]:
         cfg, dev, K = self.cfg, self.device, self.spec.n_disc
         T, M = cfg.retrace_steps, cfg.num_action_samples
         N = cfg.batch_size // T
@@ -222,6 +230,8 @@ class MPOLearner:
             self.counters["critic_steps"] += 1
             _polyak(self.target_critic, self.critic, cfg.tau_critic)
         t0 = self._tick("critic_step", t0)
+        if not policy_step:
+            return {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean(), "target_mean": targets.mean()}
 
         # Policy step on the first T states of each sequence; terminal states s'_t are masked out.
         def first_t(x: torch.Tensor, lead: tuple[int, ...]) -> torch.Tensor:
@@ -263,6 +273,14 @@ class MPOLearner:
                                             cfg.group_kl_tolerance_discrete, mask)
             loss = loss + loss_g
             diag.update(d_g)
+        if self.anchor_net is not None and (cfg.anchor_kl_continuous > 0 or cfg.anchor_kl_discrete > 0):
+            with torch.no_grad():
+                a_mean, a_std, a_logits = self.anchor_net(e_states)
+            alpha_a = mpo.positive(self.duals.alpha_anchor)
+            loss_a, d_a = mpo.anchor_kl_loss(mean, std, logits, a_mean, a_std, a_logits, alpha_a[0], alpha_a[1],
+                                             cfg.anchor_kl_continuous, cfg.anchor_kl_discrete, mask)
+            loss = loss + loss_a
+            diag.update(d_a)
         diag["policy_loss"] = loss.detach()
         if self._apply(loss, [self.policy_opt, self.dual_opt], self.policy.parameters()):
             self.counters["policy_steps"] += 1
@@ -306,6 +324,20 @@ class MPOLearner:
             for net in (self.critic, self.target_critic):
                 set_obs_normalisation(net, weights["obs_centre"], weights["obs_half"])
 
+    def set_anchor(self, weights: Mapping[str, torch.Tensor] | None) -> None:
+        """The starting policy pi_0 of the anchor trust region (cfg.anchor_kl_*); None removes it."""
+        if weights is None:
+            self.anchor_net = None
+            return
+        if self.anchor_net is None:
+            self.anchor_net = copy.deepcopy(self.policy).requires_grad_(False)
+        self.anchor_net.load_state_dict(weights)
+
+    def load_critic_weights(self, w: Mapping[str, torch.Tensor]) -> None:
+        """Set the critic and the target critic to `w` (a warmed-up critic of the starting policy)."""
+        for net in (self.critic, self.target_critic):
+            net.load_state_dict(w)
+
     def state_dict(self) -> dict[str, Any]:
         """Networks, targets, optimisers, duals, counters and RNGs (not the buffer: see buffer.state_dict)."""
         return cpu_copy({
@@ -313,6 +345,7 @@ class MPOLearner:
             "critic": self.critic.state_dict(), "target_critic": self.target_critic.state_dict(),
             "duals": self.duals.state_dict(), "critic_opt": self.critic_opt.state_dict(),
             "policy_opt": self.policy_opt.state_dict(), "dual_opt": self.dual_opt.state_dict(),
+            "anchor": None if self.anchor_net is None else self.anchor_net.state_dict(),
             "counters": dict(self.counters), "gen": self.gen.get_state(),
             "act_rng": _rng_state_out(self.act_rng)})
 
@@ -323,6 +356,7 @@ class MPOLearner:
             getattr(self, name).load_state_dict(state[name])
         if self.actor is not self.policy:
             self.actor.load_state_dict(self.policy.state_dict())
+        self.set_anchor(state.get("anchor"))
         self.counters = {k: int(v) for k, v in state["counters"].items()}
         self.gen.set_state(state["gen"])
         self.act_rng.bit_generator.state = _rng_state_in(state["act_rng"])

@@ -127,3 +127,25 @@ def group_kl_loss(mean: torch.Tensor, std: torch.Tensor, logits: torch.Tensor, g
     kl_d = masked_mean(categorical_kl(group_logits.detach(), logits), mask)
     loss = lambda_c * F.relu(kl_c - tolerance_c) + lambda_d * F.relu(kl_d - tolerance_d)
     return loss, {"kl_group_c": kl_c.detach(), "kl_group_d": kl_d.detach(), "loss_group": loss.detach()}
+
+
+def anchor_kl_loss(mean: torch.Tensor, std: torch.Tensor, logits: torch.Tensor, anchor_mean: torch.Tensor,
+                   anchor_std: torch.Tensor, anchor_logits: torch.Tensor, alpha_c: torch.Tensor,
+                   alpha_d: torch.Tensor, epsilon_c: float, epsilon_d: float,
+                   mask: torch.Tensor) -> tuple[torch.Tensor, Diag]:
+    """Trust region around the starting policy pi_0 (not in the paper; docs/learner.md, "The anchor"):
+    E_s KL(pi_0^c || pi^c) <= eps_c and E_s KL(pi_0^d || pi^d) <= eps_d, each as a Lagrangian with its
+    own multiplier, in the form of the M-step constraints (Abdolmaleki et al. 2018 Eq. 10):
+    sg(alpha) KL + alpha (eps - sg KL). The per-step M-step bounds limit how far one step moves from
+    the lagging target policy; this bounds where a long run of steps can end up. A part whose bound
+    is 0 is unconstrained (its terms are absent)."""
+    loss, diag = mean.sum() * 0.0, {}
+    if epsilon_c > 0 and mean.shape[-1]:
+        kl_c = masked_mean(gaussian_kl(anchor_mean.detach(), anchor_std.detach(), mean, std).sum(-1), mask)
+        loss = loss + alpha_c.detach() * kl_c + alpha_c * (epsilon_c - kl_c.detach())
+        diag.update(kl_anchor_c=kl_c.detach(), alpha_anchor_c=alpha_c.detach())
+    if epsilon_d > 0 and logits.shape[-1]:
+        kl_d = masked_mean(categorical_kl(anchor_logits.detach(), logits), mask)
+        loss = loss + alpha_d.detach() * kl_d + alpha_d * (epsilon_d - kl_d.detach())
+        diag.update(kl_anchor_d=kl_d.detach(), alpha_anchor_d=alpha_d.detach())
+    return loss, diag

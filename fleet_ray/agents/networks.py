@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 MIN_STD = 1e-3
+MASKED_LOGIT = -1e4  # logit of an inoperable discrete action: probability exactly 0 in float32
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,16 @@ def set_obs_normalisation(net: nn.Module, centre: torch.Tensor, half: torch.Tens
         net.obs_half.copy_(torch.as_tensor(half, dtype=torch.float32))
 
 
+def set_action_mask_index(net: nn.Module, index: tuple[int, ...] | torch.Tensor) -> None:
+    """For each discrete action, the observation index of its 0/1 operability flag (-1: always operable).
+
+    A PolicyNet then gives inoperable actions probability 0 (they are never sampled, never stored,
+    never scored by the critic; the environment would have ignored them anyway). The index is a
+    buffer, so it travels with the weights like the observation normalisation."""
+    with torch.no_grad():
+        net.disc_mask_index.copy_(torch.as_tensor(index, dtype=torch.long))
+
+
 def mlp(in_dim: int, hidden: list[int]) -> nn.Sequential:
     layers: list[nn.Module] = []
     for i, width in enumerate(hidden):
@@ -129,6 +140,7 @@ class PolicyNet(nn.Module):
         self.mean_head = nn.Linear(width, spec.n_cont) if spec.n_cont else None
         self.std_head = nn.Linear(width, spec.n_cont) if spec.n_cont else None
         self.logit_head = nn.Linear(width, spec.n_disc) if spec.n_disc else None
+        self.register_buffer("disc_mask_index", torch.full((spec.n_disc,), -1, dtype=torch.long))
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         h = self.torso((obs - self.obs_centre) / self.obs_half)
@@ -139,6 +151,10 @@ class PolicyNet(nn.Module):
         else:
             mean = std = empty
         logits = self.logit_head(h) if self.logit_head is not None else empty
+        if self.logit_head is not None:
+            idx = self.disc_mask_index
+            flags = torch.index_select(obs, -1, idx.clamp(min=0))
+            logits = torch.where((idx < 0) | (flags > 0.5), logits, torch.full_like(logits, MASKED_LOGIT))
         return mean, std, logits
 
 

@@ -15,10 +15,10 @@ class RewardWeights:
     """Weights of the five normalised reward terms, paper Eq. (rewards)."""
 
     accel_error: float = 1.0  # W_A
-    fuel_rate: float = 0.5  # W_fr
+    fuel_rate: float = 1.0  # W_fr (tuned: docs/simulator.md, "Reward weights")
     shift: float = 0.1  # W_g
     torque: float = 0.05  # W_Tt
-    power_reserve: float = 0.1  # W_pr
+    power_reserve: float = 0.02  # W_pr (tuned: docs/simulator.md, "Reward weights")
 
     def __post_init__(self) -> None:
         for name in ("accel_error", "fuel_rate", "shift", "torque", "power_reserve"):

@@ -1,7 +1,10 @@
 """The truck powertrain environment (paper Sections 4.1-4.2): gymnasium `fleet_ray/Powertrain-v0`.
 
-Observation [V, A, A_des, gear, A_des(t-1), gear(t-1)]; action (wheel torque [N*m], gear-change
-index 0/1/2 = -1/0/+1). Each step of dt seconds:
+Observation [V, A, A_des, gear, A_des(t-1), gear(t-1)] (the paper's state), followed by five
+deterministic functions of it that a truck's controller reads anyway (docs/learner.md, "What the
+networks see"): the engine speed in the current gear, one gear up and one gear down [rpm, from the
+wheel speed, 0 where the gear does not exist, capped at RPM_OBS_MAX], and whether an upshift and a
+downshift are operable now (1/0). Action (wheel torque [N*m], gear-change index 0/1/2 = -1/0/+1). Each step of dt seconds:
 1. the gear change is applied if it keeps the gear in 1..10 and the engine speed in
    [idle, governed] (else ignored); a shift interrupts engine torque for the whole step;
 2. positive torque is limited by the full-load curve in the gear; negative torque uses the
@@ -26,8 +29,15 @@ from fleet_ray.env.driver import MIN_DEMAND_MPS2, equilibrium_gap, idm_accel
 from fleet_ray.routes.route import Route, as_route
 from fleet_ray.validation import ConfigError, require
 
-OBS_LOW = np.array([0.0, -6.0, MIN_DEMAND_MPS2, 1.0, MIN_DEMAND_MPS2, 1.0], dtype=np.float32)
-OBS_HIGH = np.array([45.0, 6.0, 6.0, pt.N_GEARS, 6.0, pt.N_GEARS], dtype=np.float32)
+RPM_OBS_MAX = 3000.0  # engine-speed features are capped here (a low gear at high speed would be far above)
+OBS_LOW = np.array([0.0, -6.0, MIN_DEMAND_MPS2, 1.0, MIN_DEMAND_MPS2, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                   dtype=np.float32)
+OBS_HIGH = np.array([45.0, 6.0, 6.0, pt.N_GEARS, 6.0, pt.N_GEARS, RPM_OBS_MAX, RPM_OBS_MAX, RPM_OBS_MAX, 1.0, 1.0],
+                    dtype=np.float32)
+PAPER_STATE_DIM = 6  # the paper's state; the rest of the observation is derived from it
+# Discrete action index -> observation index of its operability flag (-1: always operable); read by the
+# policy to mask refused gear changes (fleet_ray.agents.networks.set_action_mask_index).
+GEAR_ACTION_MASK_OBS = (10, -1, 9)
 V_OBS_MAX = float(OBS_HIGH[0])
 GRADE_STEP_M = 5.0  # resolution of the grade-by-position table
 PR_SPEED_STEP = 0.05  # m/s, resolution of the best-gear power table P_r,max(v)
@@ -53,6 +63,19 @@ def _max_power_table(wheel_radius: float, final_drive: float) -> tuple[float, ..
                 best = max(best, pt.rpm_curve(tab, tab.full_load, rpm) * rpm * pt.RPM_TO_RADPS)
         out.append(best if best > 0.0 else 1.0)
     return tuple(out)
+
+
+def derived_features(v: float, gear: int, rpm_per_mps: tuple[float, ...]) -> tuple[float, float, float, float, float]:
+    """Engine speed in the gear, one up and one down (0 where absent, capped), and the operability of an
+    upshift / a downshift by the same rules step() enforces (engine speed stays in [idle, governed])."""
+    def rpm(g: int) -> float:
+        if not 1 <= g <= pt.N_GEARS:
+            return 0.0
+        r = v * rpm_per_mps[g]
+        return r if r < RPM_OBS_MAX else RPM_OBS_MAX
+    up_ok = gear < pt.N_GEARS and v * rpm_per_mps[gear + 1] >= pt.IDLE_RPM
+    down_ok = gear > 1 and v * rpm_per_mps[gear - 1] <= pt.GOVERNED_RPM
+    return rpm(gear), rpm(gear + 1), rpm(gear - 1), float(up_ok), float(down_ok)
 
 
 class PowertrainEnv(gym.Env):
@@ -139,7 +162,8 @@ class PowertrainEnv(gym.Env):
         self._gear = gear
         self._a_des = self._idm(v, self._v_lead[0], gap)
         a_des = _clip(self._a_des, MIN_DEMAND_MPS2, 6.0)
-        obs = np.array([min(v, V_OBS_MAX), 0.0, a_des, gear, a_des, gear], dtype=np.float32)
+        obs = np.array([min(v, V_OBS_MAX), 0.0, a_des, gear, a_des, gear, *derived_features(v, gear, self._rpm_per_mps)],
+                       dtype=np.float32)
         info = {"mass_kg": self.mass_kg, "headway_s": self.headway_s, "s0_m": self.s0_m, "gap_m": gap}
         return obs, info
 
@@ -254,7 +278,8 @@ class PowertrainEnv(gym.Env):
             reward -= c.collision_penalty
         self._v, self._gear, self._a_des = v_new, new_gear, a_des
         obs = np.array([v_new if v_new < V_OBS_MAX else V_OBS_MAX, _clip(accel, -6.0, 6.0), _clip(a_des, MIN_DEMAND_MPS2, 6.0), new_gear,
-                        _clip(a_des_prev, MIN_DEMAND_MPS2, 6.0), gear], dtype=np.float32)
+                        _clip(a_des_prev, MIN_DEMAND_MPS2, 6.0), gear,
+                        *derived_features(v_new, new_gear, self._rpm_per_mps)], dtype=np.float32)
         truncated = k >= self._steps and not collision
         if collision:
             self._k = self._steps  # no further steps

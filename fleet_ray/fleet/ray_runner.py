@@ -69,9 +69,10 @@ class _RayExchange:
 class VehicleWorker:
     """Actor body: a Vehicle with its own torch thread count and a coordinator handle."""
 
-    def __init__(self, vehicle_id: int, cfg: RunConfig, init_policy: dict, checkpoint_dir: str, coordinator: Any):
+    def __init__(self, vehicle_id: int, cfg: RunConfig, init_policy: dict, checkpoint_dir: str, coordinator: Any,
+                 init_critic: dict | None = None):
         torch.set_num_threads(cfg.agent.torch_threads)
-        self.vehicle = Vehicle(vehicle_id, cfg, init_policy, checkpoint_dir)
+        self.vehicle = Vehicle(vehicle_id, cfg, init_policy, checkpoint_dir, init_critic)
         self.exchange = _RayExchange(coordinator)
         # Which process holds this vehicle now (operators, and the crash-recovery test, read it).
         pid_file = Path(checkpoint_dir) / "actor.pid"
@@ -163,7 +164,7 @@ def check_fits(cfg: RunConfig) -> None:
 
 
 def run_ray(cfg: RunConfig, run_dir: Path, init_policy: dict, spaces: tuple, routes_done: dict[int, int],
-            on_route: Callable, on_coordinator: Callable) -> dict[str, float]:
+            on_route: Callable, on_coordinator: Callable, init_critic: dict | None = None) -> dict[str, float]:
     """Drive the fleet on Ray until every vehicle has done cfg.fleet.num_routes.
 
     Returns {"actor_restarts", "startup_s" (runtime + actors up), "loop_s" (training loop)}.
@@ -180,8 +181,9 @@ def run_ray(cfg: RunConfig, run_dir: Path, init_policy: dict, spaces: tuple, rou
                 cfg, init_policy, spaces[0], spaces[1], str(run_dir / "checkpoints" / "coordinator"))
         actor_cls = ray.remote(num_cpus=rc.num_cpus_per_vehicle, num_gpus=rc.num_gpus_per_vehicle,
                                max_restarts=rc.max_restarts, max_task_retries=0)(VehicleWorker)
-        policy_ref = ray.put(init_policy)
-        actors = {i: actor_cls.remote(i, cfg, policy_ref, str(run_dir / "checkpoints" / f"vehicle_{i}"), coordinator)
+        policy_ref, critic_ref = ray.put(init_policy), ray.put(init_critic)
+        actors = {i: actor_cls.remote(i, cfg, policy_ref, str(run_dir / "checkpoints" / f"vehicle_{i}"), coordinator,
+                                      critic_ref)
                   for i in range(cfg.fleet.size)}
         ray.get([a.routes_done.remote() for a in actors.values()])  # every actor constructed
         t_loop = time.perf_counter()

@@ -59,7 +59,7 @@ class Exchange(Protocol):
 
 class Vehicle:
     def __init__(self, vehicle_id: int, cfg: RunConfig, init_policy: dict[str, torch.Tensor],
-                 checkpoint_dir: str | Path | None = None):
+                 checkpoint_dir: str | Path | None = None, init_critic: dict[str, torch.Tensor] | None = None):
         self.id = vehicle_id
         self.cfg = cfg
         self.scheme = cfg.algo
@@ -68,6 +68,9 @@ class Vehicle:
         self.learner = MPOLearner(probe.observation_space, probe.action_space, cfg.agent,
                                   seed=vehicle_seed(cfg.seed, vehicle_id))
         self.learner.load_policy_weights(init_policy)
+        self.learner.set_anchor(init_policy)  # the anchor trust region is measured from the common start
+        if init_critic is not None:  # the critic warmed up on the starting policy (docs/learner.md)
+            self.learner.load_critic_weights(init_critic)
         self.rng = np.random.default_rng(vehicle_seed(cfg.seed, vehicle_id))
         self.routes_done = 0
         self.sim_time_s = 0.0

@@ -1,0 +1,150 @@
+"""Does the fleet learn? The quick preset on s2_suburban, schemes x seeds, per-route fleet figures (JSON).
+
+Runs every (scheme, seed) fleet serially (the same Vehicle / Coordinator code as on Ray, in
+lockstep: deterministic in the seed) and records after every training route the fleet mean / min
+/ max of reward/step, MPG, accel RMSE and shifts/km on the evaluation route, beside the shipped
+controller's (the one every vehicle's clone starts from) and the tuned-table anchor's figures on
+the same route. `--eval holdout` evaluates on a synthesised *training-distribution* route instead
+(a chain that no vehicle trains on): use it to tune anything; the scenario's evaluation route is
+for the final, once-only measurement (docs/learner.md, "Learning benchmark").
+
+    python benchmarks/learning.py --out benchmarks/results/learning_s2.json            # the issue's run
+    python benchmarks/learning.py --schemes shared --seeds 0 --routes 60 --out ...      # the long run
+    python benchmarks/learning.py --eval holdout --vehicles 1 --routes 10 --seeds 0     # a quick check
+
+Each finished (scheme, seed) is written to --out at once, and a re-run skips those already there.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from hydra import compose, initialize_config_dir
+
+from fleet_ray.env import OEMController, evaluate
+from fleet_ray.env.oem import SHIPPED, tuned_calibration
+from fleet_ray.fleet.coordinator import Coordinator
+from fleet_ray.fleet.run import initial_policy
+from fleet_ray.fleet.vehicle import Vehicle
+from fleet_ray.routes.synthesis import synthesize_cycles
+from fleet_ray.routes.scenarios import SUBURBAN
+from fleet_ray.routes.cycles import load_cycle
+from fleet_ray.train import CONF_DIR, to_run_config
+
+METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
+HOLDOUT_SEED = 90_001  # synthesis seed of the hold-out route; the training sets use synth_seed (0) onwards
+
+
+def run_fleet(cfg, eval_route, log) -> list[dict]:
+    """One serial fleet run; per route the fleet mean/min/max and every vehicle's figures."""
+    torch.set_num_threads(cfg.agent.torch_threads)
+    init, _, critic = initial_policy(cfg)
+    vehicles = [Vehicle(i, cfg, init, None, critic) for i in range(cfg.fleet.size)]
+    for v in vehicles:
+        v.scenario.eval_route = eval_route
+    probe = vehicles[0].learner
+    coordinator = None
+    if cfg.algo != "individual":
+        from fleet_ray.env import PowertrainEnv
+        env = PowertrainEnv(eval_route, cfg.env, randomize=False)
+        coordinator = Coordinator(cfg, init, env.observation_space, env.action_space)
+    latest = (lambda: coordinator.latest()) if coordinator else (lambda: None)
+    rows = []
+    for r in range(cfg.fleet.num_routes):
+        t0 = time.perf_counter()
+        for v in vehicles:
+            v.start_route(latest())
+        running = list(vehicles)
+        diag: dict[str, list[float]] = {}
+        while running:
+            outs = []
+            for v in running:
+                out = v.run_segment(latest())
+                outs.append(out)
+                for k in ("loss_group", "kl_group_d", "kl_group_c", "temperature_d", "kl_estep_d", "q_mean"):
+                    if k in out.learner:
+                        diag.setdefault(k, []).append(out.learner[k])
+                if coordinator:
+                    coordinator.submit(out)
+            if coordinator:
+                coordinator.update()
+            running = [v for v, o in zip(running, outs) if not o.route_done]
+        evals = [v.finish_route(latest(), coordinator.latest_version() if coordinator else -1) for v in vehicles]
+        row = {"route": r, "wall_s": round(time.perf_counter() - t0, 2),
+               "vehicles": [{m: float(e[m]) for m in METRICS} for e in evals],
+               "learner": {k: float(np.mean(x)) for k, x in diag.items()}}
+        for m in METRICS:
+            vals = [e[m] for e in evals]
+            row[m] = {"mean": float(np.mean(vals)), "min": float(np.min(vals)), "max": float(np.max(vals))}
+        rows.append(row)
+        log(f"  route {r:3d}: reward {row['reward_per_step']['mean']:.4f} [{row['reward_per_step']['min']:.4f}, "
+            f"{row['reward_per_step']['max']:.4f}]  mpg {row['mpg']['mean']:.3f}  rmse {row['accel_rmse']['mean']:.3f}  "
+            f"shifts/km {row['shifts_per_km']['mean']:.2f} (max {row['shifts_per_km']['max']:.2f})  {row['wall_s']}s")
+    del probe
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--schemes", nargs="+", default=["individual", "shared"])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--vehicles", type=int, default=5)
+    ap.add_argument("--routes", type=int, default=20)
+    ap.add_argument("--preset", default="quick")
+    ap.add_argument("--scenario", default="s2_suburban")
+    ap.add_argument("--eval", choices=["scenario", "holdout"], default="scenario")
+    ap.add_argument("--override", nargs="*", default=[], help="extra Hydra overrides, e.g. agent.xi_discrete=0.01")
+    ap.add_argument("--out", default="")
+    args = ap.parse_args()
+    log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    out_path = Path(args.out) if args.out else None
+    result = json.loads(out_path.read_text()) if out_path and out_path.exists() else {}
+    runs = result.setdefault("runs", {})
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        base = compose("config", overrides=[f"preset={args.preset}", f"scenario={args.scenario}", "ray=serial"])
+    from fleet_ray.routes import build_scenario
+    cfg0 = to_run_config(base)
+    scenario = build_scenario(cfg0.scenario, 1)
+    eval_route = (scenario.eval_route if args.eval == "scenario"
+                  else synthesize_cycles(load_cycle(SUBURBAN), 1, HOLDOUT_SEED)[0])
+    tuned = tuned_calibration()
+    refs = {name: evaluate(OEMController(cfg0.env, cal), eval_route, cfg0.env)
+            for name, cal in (("shipped", SHIPPED), ("tuned", tuned))}
+    result.update(benchmark="learning", preset=args.preset, scenario=args.scenario, eval=args.eval,
+                  eval_route=eval_route.name, vehicles=args.vehicles, routes=args.routes, overrides=args.override,
+                  command=" ".join(["python", "benchmarks/learning.py"] + sys.argv[1:]),
+                  reference={k: {m: float(v[m]) for m in METRICS} for k, v in refs.items()},
+                  tuned_calibration={"upshift_rpm": tuned.upshift_rpm, "downshift_rpm": tuned.downshift_rpm,
+                                     "feedback_gain": tuned.feedback_gain})
+    log(f"eval route {eval_route.name}: shipped {result['reference']['shipped']}  tuned {result['reference']['tuned']}")
+    for scheme in args.schemes:
+        for seed in args.seeds:
+            key = f"{scheme}/seed{seed}"
+            if key in runs and len(runs[key]["routes"]) == args.routes:
+                log(f"{key}: done already, skipped")
+                continue
+            with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+                cfg = to_run_config(compose("config", overrides=[
+                    f"preset={args.preset}", f"scenario={args.scenario}", "ray=serial", f"algo={scheme}",
+                    f"seed={seed}", f"fleet.size={args.vehicles}", f"fleet.num_routes={args.routes}", *args.override]))
+            log(f"{key}: {args.vehicles} vehicles x {args.routes} routes")
+            t0 = time.perf_counter()
+            rows = run_fleet(cfg, eval_route, log)
+            runs[key] = {"scheme": scheme, "seed": seed, "wall_s": round(time.perf_counter() - t0, 1), "routes": rows}
+            if out_path:
+                out_path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = out_path.with_suffix(".tmp")
+                tmp.write_text(json.dumps(result))
+                os.replace(tmp, out_path)
+    print(json.dumps({k: v for k, v in result.items() if k != "runs"} | {
+        "summary": {k: {m: r["routes"][-1][m] for m in METRICS} for k, r in runs.items()}}))
+
+
+if __name__ == "__main__":
+    main()
