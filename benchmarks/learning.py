@@ -38,14 +38,16 @@ from fleet_ray.routes.cycles import load_cycle
 from fleet_ray.train import CONF_DIR, to_run_config
 
 METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
+# Every run's "routes" list starts with route -1: the fleet before any learning (the clone).
 HOLDOUT_SEED = 90_001  # synthesis seed of the hold-out route; the training sets use synth_seed (0) onwards
 
 
 def run_fleet(cfg, eval_route, log) -> list[dict]:
     """One serial fleet run; per route the fleet mean/min/max and every vehicle's figures."""
     torch.set_num_threads(cfg.agent.torch_threads)
-    init, _, critic = initial_policy(cfg)
-    vehicles = [Vehicle(i, cfg, init, None, critic) for i in range(cfg.fleet.size)]
+    start = initial_policy(cfg)
+    init = start.policy
+    vehicles = [Vehicle(i, cfg, start, None) for i in range(cfg.fleet.size)]
     for v in vehicles:
         v.scenario.eval_route = eval_route
     probe = vehicles[0].learner
@@ -55,7 +57,12 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
         env = PowertrainEnv(eval_route, cfg.env, randomize=False)
         coordinator = Coordinator(cfg, init, env.observation_space, env.action_space)
     latest = (lambda: coordinator.latest()) if coordinator else (lambda: None)
-    rows = []
+    # The start: every vehicle's greedy policy before it has learned anything (the no-collapse reference).
+    start_evals = [evaluate(lambda o, v=v: v.learner.act(o, greedy=True)[0], eval_route, cfg.env) for v in vehicles]
+    rows = [{"route": -1, "wall_s": 0.0, "vehicles": [{m: float(e[m]) for m in METRICS} for e in start_evals],
+             "learner": {}, **{m: {"mean": float(np.mean([e[m] for e in start_evals])),
+                                   "min": float(np.min([e[m] for e in start_evals])),
+                                   "max": float(np.max([e[m] for e in start_evals]))} for m in METRICS}}]
     for r in range(cfg.fleet.num_routes):
         t0 = time.perf_counter()
         for v in vehicles:
@@ -126,7 +133,7 @@ def main() -> None:
     for scheme in args.schemes:
         for seed in args.seeds:
             key = f"{scheme}/seed{seed}"
-            if key in runs and len(runs[key]["routes"]) == args.routes:
+            if key in runs and len(runs[key]["routes"]) == args.routes + 1:
                 log(f"{key}: done already, skipped")
                 continue
             with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):

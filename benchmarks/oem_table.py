@@ -3,7 +3,7 @@
 Deterministic evaluation (fleet_ray.env.evaluate: nominal driver, no noise) per cycle and mass.
 Prints one JSON object; --markdown prints the docs table instead.
 
-    python benchmarks/oem_table.py [--masses 8000 24000] [--kind truck] [--markdown]
+    python benchmarks/oem_table.py [--masses 8000 24000] [--kind truck] [--calibration shipped] [--markdown]
 """
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import json
 import time
 
 from fleet_ray.env import OEMController, evaluate
+from fleet_ray.env.oem import REFERENCE, SHIPPED, TUNED
 from fleet_ray.routes import list_cycles, load_cycle
 
 COLUMNS = ("mpg", "accel_rmse", "shifts_per_km", "collisions")
@@ -22,8 +23,10 @@ def main() -> None:
     ap.add_argument("--masses", type=float, nargs="+", default=[8000.0, 24000.0])
     ap.add_argument("--kind", choices=["truck", "bus", "car"], default=None, help="only one kind of cycle")
     ap.add_argument("--markdown", action="store_true")
+    ap.add_argument("--calibration", choices=["reference", "shipped", "tuned"], default="shipped")
     args = ap.parse_args()
-    oem, rows, t0 = OEMController(), {}, time.perf_counter()
+    cal = {"reference": REFERENCE, "shipped": SHIPPED, "tuned": TUNED}[args.calibration]
+    oem, rows, t0 = OEMController(calibration=cal), {}, time.perf_counter()
     for name in list_cycles(args.kind):
         route = load_cycle(name)
         rows[name] = {"km": round(route.distance_m / 1000.0, 1), **{
@@ -31,7 +34,7 @@ def main() -> None:
             for m in args.masses}}
     wall = time.perf_counter() - t0
     if not args.markdown:
-        print(json.dumps({"benchmark": "oem_table", "wall_s": round(wall, 2), "cycles": rows}))
+        print(json.dumps({"benchmark": "oem_table", "calibration": args.calibration, "wall_s": round(wall, 2), "cycles": rows}))
         return
     masses = [f"{m / 1000:g}t" for m in args.masses]
     head = " | ".join(f"{m} MPG | {m} RMSE m/s² | {m} shifts/km" for m in masses)

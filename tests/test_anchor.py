@@ -75,7 +75,8 @@ def _drive_with_wrong_critic(weights, cfg: MPOConfig, route, monkeypatch) -> tup
 
 
 def test_a_wrong_critic_collapses_plain_mpo_but_not_the_anchored_one(bc_cache, monkeypatch):
-    weights, report, _ = clone_oem_policy(EnvConfig(), CFG, seed=0, cache_dir=bc_cache, num_steps=20_000, epochs=12)
+    start = clone_oem_policy(EnvConfig(), CFG, seed=0, cache_dir=bc_cache, num_steps=20_000, epochs=12)
+    weights, report = start.policy, start.report
     route = load_cycle(report["eval_route"])
     start = report["clone_reward_per_step"]
     plain, _ = _drive_with_wrong_critic(weights, dataclasses.replace(CFG, anchor_kl_continuous=0.0,

@@ -44,9 +44,9 @@ def test_clone_continuous_teacher_torque_mae_small():
 @pytest.fixture(scope="module")
 def oem_clone(tmp_path_factory):
     cache = tmp_path_factory.mktemp("bc")
-    cfg = MPOConfig(**SMALL)
-    weights, report, critic = clone_oem_policy(EnvConfig(), cfg, seed=0, cache_dir=cache, num_steps=20_000, epochs=12)
-    return cfg, cache, weights, report
+    cfg = MPOConfig(**SMALL, batch_size=256, num_action_samples=10, bc_critic_steps=300)
+    start = clone_oem_policy(EnvConfig(), cfg, seed=0, cache_dir=cache, num_steps=20_000, epochs=12)
+    return cfg, cache, start.policy, start.report
 
 
 def test_oem_clone_drives_like_the_oem_and_is_cached(oem_clone):
@@ -55,8 +55,8 @@ def test_oem_clone_drives_like_the_oem_and_is_cached(oem_clone):
     assert report["shift_recall"] > 0.3 and report["torque_mae_normalised"] < 0.05, report
     assert report["clone_reward_per_step"] > report["oem_reward_per_step"] - 0.05, report
     assert report["clone_distance_km"] > 0.95 * report["oem_distance_km"], report
-    again, rep2, _ = clone_oem_policy(EnvConfig(), cfg, seed=0, cache_dir=cache, num_steps=20_000, epochs=12)
-    assert rep2["cached"] == 1.0 and all(torch.equal(weights[k], again[k]) for k in weights)
+    again = clone_oem_policy(EnvConfig(), cfg, seed=0, cache_dir=cache, num_steps=20_000, epochs=12)
+    assert again.report["cached"] == 1.0 and all(torch.equal(weights[k], again.policy[k]) for k in weights)
 
 
 def test_mpo_from_the_clone_does_not_degrade_it_badly(oem_clone):
@@ -82,3 +82,15 @@ def test_mpo_from_the_clone_does_not_degrade_it_badly(oem_clone):
     assert evaluate(lambda o: fresh.act(o, greedy=True)[0], route, EnvConfig())["reward_per_step"] < \
         report["clone_reward_per_step"] - 0.1
 
+
+
+def test_the_starting_point_carries_a_warmed_critic_and_the_clone_experience(oem_clone):
+    cfg, cache, weights, report = oem_clone
+    start = clone_oem_policy(EnvConfig(), cfg, seed=0, cache_dir=cache, num_steps=20_000, epochs=12)
+    assert len(start.experience["reward"]) == 20_000 and start.experience["obs"].shape == (20_000, 11)
+    # the warm-up moved the critic's values to the clone's return scale (a fresh critic sits near 0)
+    assert report["critic_warmup_q_mean"] < -5.0, report
+    assert start.critic_opt is not None and start.critic_opt["state"], "the warm-up's Adam moments"
+    # the afterstate block is configured: up/stay/down differ in their inputs even where obs is the same
+    assert int((start.critic["afterstate_index"] >= 0).sum()) == 6
+    assert start.policy["disc_mask_index"].tolist() == [10, -1, 9]

@@ -178,8 +178,8 @@ def test_gear_enforcement_keeps_engine_in_range():
     assert info["gear"] == 1
     _, _, _, _, info = env.step((torque(0.0), 0))  # downshift below first gear
     assert info["gear"] == 1
-    env = PowertrainEnv(constant_route(25.0, 30), randomize=False)
-    env.reset(seed=0)
+    env = PowertrainEnv(constant_route(25.0, 30), EnvConfig(shift_reversal_inhibit_s=0.0), randomize=False)
+    env.reset(seed=0)  # (the reversal inhibit off: this checks the engine-speed rules alone)
     _, _, _, _, info = env.step((torque(0.0), 0))  # 10 -> 9 at 25 m/s: 1,697 rpm, allowed
     assert info["gear"] == 9
     _, _, _, _, info = env.step((torque(0.0), 0))  # 9 -> 8 would need ~2,300 rpm > governed: refused
@@ -269,3 +269,41 @@ def test_bad_routes_and_parameters_are_rejected_by_name():
         evaluate(OEMController(), constant_route(10.0), mass_kg=1e6)
     with pytest.raises(RuntimeError, match="before reset"):
         PowertrainEnv(constant_route(10.0)).step((torque(0.0), KEEP))
+
+
+def test_engine_speed_features_and_operability_flags_follow_the_gear():
+    cfg = EnvConfig()
+    env = PowertrainEnv(constant_route(15.0), cfg, randomize=False)
+    obs, _ = env.reset(seed=0)
+    k = pt.rpm_per_mps(cfg.final_drive_ratio, cfg.wheel_radius_m)
+    g = int(obs[3])
+    assert obs[6] == pytest.approx(15.0 * k[g], rel=1e-5)
+    assert obs[7] == pytest.approx(15.0 * k[g + 1], rel=1e-5) if g < 10 else obs[7] == 0.0
+    assert obs[8] == pytest.approx(min(15.0 * k[g - 1], 3000.0), rel=1e-5)
+    # flags = exactly what step() will do: an operable shift happens, an inoperable one is ignored
+    for action, flag in ((2, 9), (0, 10)):
+        probe = PowertrainEnv(constant_route(15.0), cfg, randomize=False)
+        o, _ = probe.reset(seed=0)
+        _, _, _, _, info = probe.step((torque(0.0), action))
+        assert (info["gear"] != g) == bool(o[flag])
+    standing = PowertrainEnv(constant_route(0.0), cfg, randomize=False).reset(seed=0)[0]
+    assert standing[3] == 1 and standing[9] == 0.0 and standing[10] == 0.0  # no shift from a standstill in 1st
+
+
+def test_a_shift_is_not_reversed_within_the_inhibit_time():
+    cfg = EnvConfig()  # 3 s = 6 steps
+    env = PowertrainEnv(constant_route(15.0, 60), cfg, randomize=False)
+    obs, _ = env.reset(seed=0)
+    g = int(obs[3])
+    obs, *_, info = env.step((torque(2000.0), 0))  # downshift
+    assert info["gear"] == g - 1 and obs[9] == 0.0  # the upshift back is now blocked (flag 0)
+    for _ in range(5):
+        obs, *_, info = env.step((torque(2000.0), 2))  # try to upshift back within 2.5 s: refused
+        assert info["gear"] == g - 1
+    assert obs[9] == 1.0  # the flag announces the next step's freedom
+    obs, *_, info = env.step((torque(2000.0), 2))  # 3 s (6 steps) after the downshift: allowed
+    assert info["gear"] == g
+    free = PowertrainEnv(constant_route(15.0, 60), EnvConfig(shift_reversal_inhibit_s=0.0), randomize=False)
+    free.reset(seed=0)
+    free.step((torque(2000.0), 0))
+    assert free.step((torque(2000.0), 2))[4]["gear"] == g  # without the inhibit it hunts freely

@@ -42,13 +42,14 @@ def greedy_rollout(learner: MPOLearner, route, env_cfg: EnvConfig) -> dict[str, 
 def test_mpo_from_oem_clone_keeps_driving(tmp_path):
     env_cfg = EnvConfig()
     cfg = MPOConfig(hidden_sizes=[128, 128, 128], batch_size=512, num_batches=20, num_action_samples=10,
-                    min_replay_size=512)
-    weights, _, critic = clone_oem_policy(env_cfg, cfg, seed=0, cache_dir=tmp_path, num_steps=20_000, epochs=20)
+                    min_replay_size=512, bc_critic_steps=1000)
+    start = clone_oem_policy(env_cfg, cfg, seed=0, cache_dir=tmp_path, num_steps=20_000, epochs=20)
+    weights = start.policy
     scenario = build_scenario(ScenarioConfig(name="s2_suburban", route_length_s=ROUTE_S, n_synth_routes=20), 1)
     probe = PowertrainEnv(scenario.eval_route, env_cfg, randomize=False)
     learner = MPOLearner(probe.observation_space, probe.action_space, cfg, seed=0)
     learner.load_policy_weights(weights)
-    learner.load_critic_weights(critic)  # as a Vehicle starts: the warmed-up critic and the anchor
+    learner.load_critic_weights(start.critic)  # as a Vehicle starts: the warmed-up critic and the anchor
     learner.set_anchor(weights)
     start = greedy_rollout(learner, scenario.eval_route, env_cfg)
     assert start["top_gear"] >= 6 and start["reward_per_step"] > -0.25, start  # the clone drives

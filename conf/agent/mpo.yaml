@@ -7,3 +7,5 @@ num_batches: 4
 num_action_samples: 10  # M
 replay_capacity: 100000
 min_replay_size: 256
+# Gear E-step by enumeration of the 3 gear actions at the mean torque (docs/learner.md, "Learning that pays off").
+discrete_estep: exact

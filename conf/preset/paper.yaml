@@ -25,6 +25,7 @@ agent:
   group_kl_continuous: 0.8
   replay_capacity: 300000
   min_replay_size: 3072
+  bc_critic_steps: 1000  # critic warm-up (cached with the clone): 1,000 x 3,072 samples
 sharing:
   beta: 0.8
   regression_iterations: 300

@@ -11,6 +11,7 @@ agent:
   num_action_samples: 4
   replay_capacity: 20000
   min_replay_size: 64
+  bc_critic_steps: 200
 sharing:
   regression_iterations: 10
   states_per_agent: 64

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+from dataclasses import dataclass
 import json
 import os
 from pathlib import Path
@@ -23,12 +24,24 @@ from torch.nn import functional as F
 
 from fleet_ray.agents.config import MPOConfig
 from fleet_ray.agents.networks import (MASKED_LOGIT, ActionSpec, PolicyNet, obs_normalisation, set_action_mask_index,
-                                       set_obs_normalisation)
+                                       set_afterstate_features, set_obs_normalisation)
 from fleet_ray.validation import require
 
 # Bump when the cloning procedure changes (invalidates caches). 2: data-fitted obs normalisation;
 # 3: engine-speed features, masked gear actions, label smoothing over operable actions, warmed-up critic.
-BC_VERSION = 3
+BC_VERSION = 7  # 4: afterstate block; 5: faster warm-up target, experience kept; 6: Adam state; 7: reversal inhibit
+
+
+@dataclass
+class StartingPoint:
+    """What every vehicle starts from: the cloned policy, its warmed-up critic, the clone's own
+    experience (observe_batch format; it seeds each vehicle's replay buffer) and the cloning report."""
+
+    policy: dict[str, torch.Tensor]
+    critic: dict[str, torch.Tensor]
+    experience: dict[str, np.ndarray]
+    report: dict[str, Any]
+    critic_opt: dict[str, Any] | None = None  # the warm-up's Adam state (a fresh Adam's first steps jolt the critic)
 
 
 def collect_teacher_states(teacher: Callable[[np.ndarray], Any], make_env: Callable[[int], gym.Env],
@@ -150,17 +163,27 @@ def bc_cache_key(env_cfg: Any, cfg: MPOConfig, seed: int, num_steps: int, epochs
 
 
 def warm_critic(weights: dict[str, torch.Tensor], cfg: MPOConfig, make_env: Callable[[int], gym.Env], seed: int,
-                num_steps: int, critic_steps: int) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
+                num_steps: int, critic_steps: int, afterstate: tuple[list[list[int]], list[list[float]]] | None = None,
+                tau_critic: float = 0.05
+                ) -> tuple[dict[str, torch.Tensor], dict[str, Any], dict[str, np.ndarray], dict[str, float]]:
     """Policy evaluation of a starting policy: roll it out as a vehicle would (stochastic, num_steps
     transitions), then `critic_steps` Retrace critic steps towards its own value, no policy step.
+    `afterstate` (index, offset) configures the critic's afterstate block first; critic_steps = 0
+    returns the untrained critic so configured. Policy evaluation has a fixed target, so its target
+    critic tracks faster (`tau_critic`, 0.05 against the learner's 0.01). Returns (critic weights,
+    the critic optimiser's state, the rollouts in observe_batch format, final losses).
 
     Why (docs/learner.md, "Critic warm-up"): a fresh critic needs ~1/(tau_c (1 - gamma^T)) ~ 1,700
     steps before its values mean anything, and a policy that follows it earlier follows noise."""
-    from fleet_ray.agents.learner import MPOLearner
+    from fleet_ray.agents.learner import MPOLearner, cpu_copy
 
     probe = make_env(0)
-    learner = MPOLearner(probe.observation_space, probe.action_space, cfg, seed=seed)
+    learner = MPOLearner(probe.observation_space, probe.action_space,
+                         dataclasses.replace(cfg, tau_critic=tau_critic, min_replay_size=cfg.retrace_steps), seed=seed)
     learner.load_policy_weights(weights)
+    if afterstate is not None:
+        for net in (learner.critic, learner.target_critic):
+            set_afterstate_features(net, *afterstate)
     rng = np.random.default_rng(seed + 7)
     episode = 0
     while learner.num_transitions < num_steps:
@@ -177,22 +200,25 @@ def warm_critic(weights: dict[str, torch.Tensor], cfg: MPOConfig, make_env: Call
     diag: dict[str, float] = {}
     for start in range(0, critic_steps, 100):
         diag = learner.update(num_batches=min(100, critic_steps - start), policy_step=False)
-    return learner.critic_weights(), {f"critic_warmup_{k}": float(v) for k, v in diag.items()
-                                      if k in ("critic_loss", "q_mean", "target_mean")}
+    experience, _ = learner.export_transitions(0)
+    return (learner.critic_weights(), cpu_copy(learner.critic_opt.state_dict()), experience,
+            {f"critic_warmup_{k}": float(v) for k, v in diag.items() if k in ("critic_loss", "q_mean", "target_mean")})
 
 
 def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | Path | None,
                      num_steps: int = 40_000, epochs: int = 20, eval_route: str = "truck_regional_delivery_18t"
-                     ) -> tuple[dict[str, torch.Tensor], dict[str, Any], dict[str, torch.Tensor] | None]:
+                     ) -> StartingPoint:
     """Clone fleet_ray.env.OEMController (its shipped calibration) on the shipped truck cycles
     (randomised episodes) and warm a critic up on the clone's own rollouts; cached on disk.
 
-    Returns (policy weights, report, critic weights or None when cfg.bc_critic_steps = 0). The report
+    Returns a StartingPoint: the policy, the critic (warmed up over cfg.bc_critic_steps, with the
+    environment's afterstate block configured; untrained when bc_critic_steps = 0), the clone's
+    num_steps rollout transitions, and the report. The report
     holds the teacher agreement and `evaluate()` metrics of the OEM controller and of the greedy
     clone on `eval_route` (keys `oem_*`, `clone_*`) and the critic warm-up's final losses.
     """
     from fleet_ray.env import OEMController, evaluate, make_env
-    from fleet_ray.env.environment import GEAR_ACTION_MASK_OBS
+    from fleet_ray.env.environment import AFTERSTATE_INDEX, AFTERSTATE_OFFSET, GEAR_ACTION_MASK_OBS
     from fleet_ray.routes import list_cycles, load_cycle
 
     path = None
@@ -200,7 +226,8 @@ def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | P
         path = Path(cache_dir) / f"oem_clone_{bc_cache_key(env_cfg, cfg, seed, num_steps, epochs)}.pt"
         if path.exists():
             saved = torch.load(path, weights_only=True)
-            return saved["weights"], dict(saved["report"], cached=1.0), saved["critic"]
+            return StartingPoint(saved["weights"], saved["critic"], {k: v.numpy() for k, v in saved["experience"].items()},
+                                 dict(saved["report"], cached=1.0), saved["critic_opt"])
     cycles = [c for c in list_cycles() if c.startswith("truck_")]
     routes = [load_cycle(c) for c in cycles]
     oem = OEMController(env_cfg)
@@ -224,13 +251,13 @@ def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | P
     report.update({f"oem_{k}": float(v) for k, v in evaluate(oem.act, route, env_cfg).items()})
     report.update({f"clone_{k}": float(v) for k, v in evaluate(clone_greedy, route, env_cfg).items()})
     report.update(eval_route=eval_route, cached=0.0)
-    critic = None
-    if cfg.bc_critic_steps > 0:
-        critic, warm = warm_critic(weights, cfg, env_for, seed, num_steps, cfg.bc_critic_steps)
-        report.update(warm)
+    critic, critic_opt, experience, warm = warm_critic(weights, cfg, env_for, seed, num_steps, cfg.bc_critic_steps,
+                                           (AFTERSTATE_INDEX, AFTERSTATE_OFFSET))
+    report.update(warm)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".{os.getpid()}.tmp")  # two runs may clone the same key at once
-        torch.save({"weights": weights, "report": report, "critic": critic}, tmp)
+        torch.save({"weights": weights, "report": report, "critic": critic, "critic_opt": critic_opt,
+                    "experience": {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in experience.items()}}, tmp)
         tmp.replace(path)
-    return weights, report, critic
+    return StartingPoint(weights, critic, experience, report, critic_opt)

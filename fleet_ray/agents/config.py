@@ -23,6 +23,9 @@ class MPOConfig:
     epsilon_mean: float = 0.1  # epsilon_mu
     epsilon_stddev: float = 0.001  # epsilon_sigma
     epsilon_discrete: float = 0.1  # epsilon_d
+    # Gear E-step: "sampled" (the joint samples, paper/Neunert et al.) or "exact" (every gear action at the
+    # target policy's mean torque; docs/learner.md).
+    discrete_estep: str = "sampled"
     tau_critic: float = 0.01  # tau_c: target-critic Polyak rate per critic step
     tau_actor: float = 0.95  # tau_a: target-policy retention per policy step, rate 1 - tau_a (docs/learner.md)
     group_kl_discrete: float = 0.6  # lambda_d, paper Eq. (agent)
@@ -32,7 +35,7 @@ class MPOConfig:
     # Trust region around the starting policy (the anchor; docs/learner.md): E KL(pi_0 || pi) per part.
     # 0 switches a part's bound off (the paper's plain MPO).
     anchor_kl_continuous: float = 0.005
-    anchor_kl_discrete: float = 0.1
+    anchor_kl_discrete: float = 0.3
     init_alpha_anchor: float = 1.0
     init_temperature: float = 1.0  # eta_c, eta_d at start
     init_alpha_mean: float = 1.0  # Lagrange multipliers at start (Acme defaults)
@@ -82,6 +85,8 @@ class MPOConfig:
                 f">= retrace_steps ({self.retrace_steps})")
         require(self.batch_size >= self.retrace_steps, "agent.batch_size", self.batch_size,
                 f">= retrace_steps ({self.retrace_steps})")
+        require(self.discrete_estep in ("sampled", "exact"), "agent.discrete_estep", self.discrete_estep,
+                "'sampled' or 'exact'")
         require(self.sample_eval_dtype in ("float32", "bfloat16"), "agent.sample_eval_dtype",
                 self.sample_eval_dtype, "'float32' or 'bfloat16'")
         require(self.device == "cpu" or self.device.startswith("cuda"), "agent.device", self.device,

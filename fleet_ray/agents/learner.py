@@ -252,7 +252,18 @@ class MPOLearner:
             w_c, loss_t, d = mpo.estep_weights(q_e, temp[0], cfg.xi_continuous, mask)
             loss = loss + loss_t
             diag.update(temperature_c=d["temperature"], kl_estep_c=d["kl_estep"])
-        if K:
+        if K and cfg.discrete_estep == "exact":
+            # Every gear action scored at the target policy's mean torque: no torque noise in the gear's
+            # E-step, and actions the sampler rarely draws are still weighed (docs/learner.md).
+            with torch.no_grad():
+                n_e = e_states.shape[0]
+                q_k = self.target_critic(e_states.expand(K, -1, -1), tm.clamp(-1, 1).expand(K, -1, -1),
+                                         one_hot(torch.arange(K, device=dev)[:, None].expand(K, n_e), K))  # [K, NT]
+            w_d, loss_t, d = mpo.categorical_estep_exact(q_k, tl, temp[1], cfg.xi_discrete, mask)
+            d_e = torch.arange(K, device=dev)[:, None].expand(K, n_e)
+            loss = loss + loss_t
+            diag.update(temperature_d=d["temperature"], kl_estep_d=d["kl_estep"])
+        elif K:
             w_d, loss_t, d = mpo.estep_weights(q_e, temp[1], cfg.xi_discrete, mask)
             loss = loss + loss_t
             diag.update(temperature_d=d["temperature"], kl_estep_d=d["kl_estep"])

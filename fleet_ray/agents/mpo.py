@@ -65,6 +65,25 @@ def estep_weights(q_values: torch.Tensor, temperature: torch.Tensor, epsilon: fl
     return weights, loss, {"temperature": temperature.detach(), "kl_estep": kl_q.detach()}
 
 
+def categorical_estep_exact(q_values: torch.Tensor, target_logits: torch.Tensor, temperature: torch.Tensor,
+                            epsilon: float, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, Diag]:
+    """E-step for a categorical part by enumeration, MPO Eq. (7)-(9) with the sum over the K actions
+    in place of the sample mean: q(k|s) = pi_k(k|s) exp(Q(s, k)/eta) / Z(s),
+    g(eta) = eta*eps + eta * E_s log sum_k pi_k(k|s) exp(Q(s, k)/eta).
+
+    q_values [K, B] (no gradient; Q of each action with the continuous part at the target policy's
+    mean), target_logits [B, K]. Returns weights [K, B] (exactly 0 where pi_k(k|s) = 0), the dual
+    loss and diagnostics (kl_estep = E_s KL(q || pi_k)). Not in the paper: docs/learner.md."""
+    q = q_values.detach()
+    log_prior = torch.log_softmax(target_logits.detach(), -1).transpose(0, 1)  # [K, B]
+    tempered = q / temperature
+    logits = log_prior + tempered
+    weights = torch.softmax(logits.detach(), dim=0)
+    loss = temperature * epsilon + temperature * masked_mean(torch.logsumexp(logits, dim=0), mask)
+    kl_q = masked_mean((weights * (torch.log(weights.clamp_min(1e-30)) - log_prior)).nan_to_num(0.0).sum(0), mask)
+    return weights, loss, {"temperature": temperature.detach(), "kl_estep": kl_q.detach()}
+
+
 def gaussian_mstep_loss(mean: torch.Tensor, std: torch.Tensor, target_mean: torch.Tensor, target_std: torch.Tensor,
                         actions: torch.Tensor, weights: torch.Tensor, alpha_mean: torch.Tensor,
                         alpha_std: torch.Tensor, epsilon_mean: float, epsilon_std: float,

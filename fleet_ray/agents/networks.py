@@ -158,8 +158,28 @@ class PolicyNet(nn.Module):
         return mean, std, logits
 
 
+AFTERSTATE_FEATURES = 3  # width of the critic's afterstate block (unused features stay 0)
+
+
+def set_afterstate_features(net: nn.Module, index: list[list[int]], offset: list[list[float]]) -> None:
+    """Configure a CriticNet's afterstate block: feature f of discrete action k is the normalised
+    observation entry index[f][k] plus offset[f][k] (raw units; index -1: the offset alone).
+
+    For the powertrain (fleet_ray.env.environment.AFTERSTATE_FEATURES) the block is the gear and the
+    engine speed the gear action leads to and whether it shifts: Q(s, up) is then learned from the
+    same inputs as staying in the higher gear at that speed, which the data holds far more of than
+    the rare exploratory upshifts (docs/learner.md, "Afterstate critic inputs")."""
+    f = len(index)
+    with torch.no_grad():
+        net.afterstate_index.fill_(-1)
+        net.afterstate_offset.zero_()
+        net.afterstate_index[:f].copy_(torch.as_tensor(index, dtype=torch.long))
+        net.afterstate_offset[:f].copy_(torch.as_tensor(offset, dtype=torch.float32))
+
+
 class CriticNet(nn.Module):
-    """Q(s, a^c, a^d): the state, the normalised continuous action and the one-hot gear change."""
+    """Q(s, a^c, a^d): the state, the normalised continuous action, the one-hot gear change and an
+    afterstate block (what the discrete action leads to; zeros unless set_afterstate_features)."""
 
     def __init__(self, obs_space: gym.spaces.Box, spec: ActionSpec, hidden: list[int]):
         super().__init__()
@@ -167,9 +187,21 @@ class CriticNet(nn.Module):
         centre, half = _obs_scaler(obs_space)
         self.register_buffer("obs_centre", centre)
         self.register_buffer("obs_half", half)
-        self.torso = mlp(int(np.prod(obs_space.shape)) + spec.n_cont + spec.n_disc, list(hidden))
+        self.register_buffer("afterstate_index", torch.full((AFTERSTATE_FEATURES, spec.n_disc), -1, dtype=torch.long))
+        self.register_buffer("afterstate_offset", torch.zeros((AFTERSTATE_FEATURES, spec.n_disc)))
+        self.torso = mlp(int(np.prod(obs_space.shape)) + spec.n_cont + spec.n_disc + AFTERSTATE_FEATURES, list(hidden))
         self.q_head = nn.Linear(hidden[-1], 1)
 
+    def afterstate(self, x: torch.Tensor, a_disc_onehot: torch.Tensor) -> torch.Tensor:
+        """The afterstate block [..., F] from the normalised observation x and the one-hot action."""
+        idx = self.afterstate_index  # [F, K]
+        src = idx.clamp(min=0)
+        per_action = torch.index_select(x, -1, src.reshape(-1)).reshape(*x.shape[:-1], *idx.shape)  # [..., F, K]
+        half = torch.index_select(self.obs_half, 0, src.reshape(-1)).reshape(idx.shape)
+        per_action = torch.where(idx >= 0, per_action + self.afterstate_offset / half, self.afterstate_offset)
+        return (per_action * a_disc_onehot.unsqueeze(-2)).sum(-1)
+
     def forward(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc_onehot: torch.Tensor) -> torch.Tensor:
-        x = torch.cat([(obs - self.obs_centre) / self.obs_half, a_cont, a_disc_onehot], dim=-1)
-        return self.q_head(self.torso(x)).squeeze(-1)
+        x = (obs - self.obs_centre) / self.obs_half
+        after = self.afterstate(x, a_disc_onehot)
+        return self.q_head(self.torso(torch.cat([x, a_cont, a_disc_onehot, after], dim=-1))).squeeze(-1)

@@ -52,6 +52,9 @@ class EnvConfig:
     idm_delta: float = 4.0
     idm_desired_speed_mps: float = 30.0  # v0: above every truck cycle's top speed (85 km/h)
     speed_noise_corr_s: float = 20.0  # correlation time of the lead-speed noise (training only)
+    # Transmission control: a shift may not be reversed (up then down, or down then up) within this
+    # time of the previous one, as a TCU's anti-hunting logic does (docs/simulator.md); 0 = off.
+    shift_reversal_inhibit_s: float = 3.0
     # Reward normalisers and episode end
     max_accel_error: float = 3.0  # Delta A_max [m/s^2], paper Table 1 "A_max"
     collision_penalty: float = 300.0  # subtracted once on collision (> |worst step reward| / (1 - gamma))
@@ -77,4 +80,5 @@ class EnvConfig:
         require_range("env.idm_desired_speed_mps", self.idm_desired_speed_mps, 5.0, 45.0)
         require_positive("env.speed_noise_corr_s", self.speed_noise_corr_s)
         require_positive("env.max_accel_error", self.max_accel_error)
+        require_range("env.shift_reversal_inhibit_s", self.shift_reversal_inhibit_s, 0.0, 30.0)
         require(self.collision_penalty >= 0, "env.collision_penalty", self.collision_penalty, "a number >= 0")

@@ -38,6 +38,11 @@ PAPER_STATE_DIM = 6  # the paper's state; the rest of the observation is derived
 # Discrete action index -> observation index of its operability flag (-1: always operable); read by the
 # policy to mask refused gear changes (fleet_ray.agents.networks.set_action_mask_index).
 GEAR_ACTION_MASK_OBS = (10, -1, 9)
+# The critic's afterstate block (fleet_ray.agents.networks.set_afterstate_features): for gear actions
+# (down, stay, up) the gear they lead to (obs 3 - 1 / + 0 / + 1), its engine speed (obs 8 / 6 / 7) and
+# whether the action shifts (1 / 0 / 1). Masked (inoperable) actions are never scored.
+AFTERSTATE_INDEX = [[3, 3, 3], [8, 6, 7], [-1, -1, -1]]
+AFTERSTATE_OFFSET = [[-1.0, 0.0, 1.0], [0.0, 0.0, 0.0], [1.0, 0.0, 1.0]]
 V_OBS_MAX = float(OBS_HIGH[0])
 GRADE_STEP_M = 5.0  # resolution of the grade-by-position table
 PR_SPEED_STEP = 0.05  # m/s, resolution of the best-gear power table P_r,max(v)
@@ -65,16 +70,18 @@ def _max_power_table(wheel_radius: float, final_drive: float) -> tuple[float, ..
     return tuple(out)
 
 
-def derived_features(v: float, gear: int, rpm_per_mps: tuple[float, ...]) -> tuple[float, float, float, float, float]:
+def derived_features(v: float, gear: int, rpm_per_mps: tuple[float, ...], up_blocked: bool = False,
+                     down_blocked: bool = False) -> tuple[float, float, float, float, float]:
     """Engine speed in the gear, one up and one down (0 where absent, capped), and the operability of an
-    upshift / a downshift by the same rules step() enforces (engine speed stays in [idle, governed])."""
+    upshift / a downshift by the same rules step() enforces: the engine speed stays in [idle, governed],
+    and a shift does not reverse the last one within the reversal inhibit (`*_blocked`)."""
     def rpm(g: int) -> float:
         if not 1 <= g <= pt.N_GEARS:
             return 0.0
         r = v * rpm_per_mps[g]
         return r if r < RPM_OBS_MAX else RPM_OBS_MAX
-    up_ok = gear < pt.N_GEARS and v * rpm_per_mps[gear + 1] >= pt.IDLE_RPM
-    down_ok = gear > 1 and v * rpm_per_mps[gear - 1] <= pt.GOVERNED_RPM
+    up_ok = gear < pt.N_GEARS and v * rpm_per_mps[gear + 1] >= pt.IDLE_RPM and not up_blocked
+    down_ok = gear > 1 and v * rpm_per_mps[gear - 1] <= pt.GOVERNED_RPM and not down_blocked
     return rpm(gear), rpm(gear + 1), rpm(gear - 1), float(up_ok), float(down_ok)
 
 
@@ -109,6 +116,7 @@ class PowertrainEnv(gym.Env):
         self._times = np.arange(self._steps + 1) * c.dt
         self._road_x = np.concatenate([[0.0], np.cumsum(0.5 * (self.route.speed_mps[1:] + self.route.speed_mps[:-1]))])
         self._k = -1  # no episode yet
+        self._inhibit_steps = int(round(c.shift_reversal_inhibit_s / c.dt))
 
     # ------------------------------------------------------------------ episode set-up
     def _draw_episode(self) -> None:
@@ -160,6 +168,8 @@ class PowertrainEnv(gym.Env):
                 gear = g
                 break
         self._gear = gear
+        self._last_shift = 0  # direction of the last shift (+1 / -1; 0: none yet)
+        self._inhibit_left = 0  # steps during which that shift may not be reversed
         self._a_des = self._idm(v, self._v_lead[0], gap)
         a_des = _clip(self._a_des, MIN_DEMAND_MPS2, 6.0)
         obs = np.array([min(v, V_OBS_MAX), 0.0, a_des, gear, a_des, gear, *derived_features(v, gear, self._rpm_per_mps)],
@@ -171,6 +181,12 @@ class PowertrainEnv(gym.Env):
         c = self.config
         return idm_accel(v, v_lead, gap, c.idm_max_accel, c.idm_comfort_decel, c.idm_delta,
                          c.idm_desired_speed_mps, self.headway_s, self.s0_m)
+
+    def _blocked(self) -> tuple[bool, bool]:
+        """(upshift blocked, downshift blocked) by the reversal inhibit at the next step."""
+        if self._inhibit_left <= 0:
+            return False, False
+        return self._last_shift < 0, self._last_shift > 0
 
     # ------------------------------------------------------------------ the hot path
     def _parse_action(self, action) -> tuple[float, int]:
@@ -205,11 +221,16 @@ class PowertrainEnv(gym.Env):
         # 1. gear: enforce 1..10 and the engine speed range after the shift
         new_gear = gear + shift - 1
         shifted = False
-        if new_gear != gear and 1 <= new_gear <= pt.N_GEARS:
+        reverses = self._inhibit_left > 0 and shift - 1 == -self._last_shift
+        if new_gear != gear and 1 <= new_gear <= pt.N_GEARS and not reverses:
             rpm_new = v * self._rpm_per_mps[new_gear]
             shifted = rpm_new >= pt.IDLE_RPM if new_gear > gear else rpm_new <= pt.GOVERNED_RPM
-        if not shifted:
+        if shifted:
+            # refused at the next inhibit_steps - 1 steps: reversing is allowed shift_reversal_inhibit_s after
+            self._last_shift, self._inhibit_left = shift - 1, max(self._inhibit_steps - 1, 0)
+        else:
             new_gear = gear
+            self._inhibit_left = max(self._inhibit_left - 1, 0)
         ratio = self._ratio[new_gear]
         rpm_wheel = v * self._rpm_per_mps[new_gear]
         engaged = rpm_wheel >= pt.IDLE_RPM and not shifted  # else the clutch is open or slipping
@@ -279,7 +300,7 @@ class PowertrainEnv(gym.Env):
         self._v, self._gear, self._a_des = v_new, new_gear, a_des
         obs = np.array([v_new if v_new < V_OBS_MAX else V_OBS_MAX, _clip(accel, -6.0, 6.0), _clip(a_des, MIN_DEMAND_MPS2, 6.0), new_gear,
                         _clip(a_des_prev, MIN_DEMAND_MPS2, 6.0), gear,
-                        *derived_features(v_new, new_gear, self._rpm_per_mps)], dtype=np.float32)
+                        *derived_features(v_new, new_gear, self._rpm_per_mps, *self._blocked())], dtype=np.float32)
         truncated = k >= self._steps and not collision
         if collision:
             self._k = self._steps  # no further steps

@@ -69,10 +69,9 @@ class _RayExchange:
 class VehicleWorker:
     """Actor body: a Vehicle with its own torch thread count and a coordinator handle."""
 
-    def __init__(self, vehicle_id: int, cfg: RunConfig, init_policy: dict, checkpoint_dir: str, coordinator: Any,
-                 init_critic: dict | None = None):
+    def __init__(self, vehicle_id: int, cfg: RunConfig, start: Any, checkpoint_dir: str, coordinator: Any):
         torch.set_num_threads(cfg.agent.torch_threads)
-        self.vehicle = Vehicle(vehicle_id, cfg, init_policy, checkpoint_dir, init_critic)
+        self.vehicle = Vehicle(vehicle_id, cfg, start, checkpoint_dir)
         self.exchange = _RayExchange(coordinator)
         # Which process holds this vehicle now (operators, and the crash-recovery test, read it).
         pid_file = Path(checkpoint_dir) / "actor.pid"
@@ -163,8 +162,8 @@ def check_fits(cfg: RunConfig) -> None:
             f"({coordinator}) need {need:g} CPUs, expected at most the {have:g} CPUs of the local Ray runtime")
 
 
-def run_ray(cfg: RunConfig, run_dir: Path, init_policy: dict, spaces: tuple, routes_done: dict[int, int],
-            on_route: Callable, on_coordinator: Callable, init_critic: dict | None = None) -> dict[str, float]:
+def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_done: dict[int, int],
+            on_route: Callable, on_coordinator: Callable) -> dict[str, float]:
     """Drive the fleet on Ray until every vehicle has done cfg.fleet.num_routes.
 
     Returns {"actor_restarts", "startup_s" (runtime + actors up), "loop_s" (training loop)}.
@@ -178,12 +177,11 @@ def run_ray(cfg: RunConfig, run_dir: Path, init_policy: dict, spaces: tuple, rou
         if cfg.algo != "individual":
             coordinator = ray.remote(num_cpus=rc.num_cpus_coordinator, num_gpus=rc.num_gpus_coordinator,
                                      max_concurrency=8)(CoordinatorWorker).remote(
-                cfg, init_policy, spaces[0], spaces[1], str(run_dir / "checkpoints" / "coordinator"))
+                cfg, start.policy, spaces[0], spaces[1], str(run_dir / "checkpoints" / "coordinator"))
         actor_cls = ray.remote(num_cpus=rc.num_cpus_per_vehicle, num_gpus=rc.num_gpus_per_vehicle,
                                max_restarts=rc.max_restarts, max_task_retries=0)(VehicleWorker)
-        policy_ref, critic_ref = ray.put(init_policy), ray.put(init_critic)
-        actors = {i: actor_cls.remote(i, cfg, policy_ref, str(run_dir / "checkpoints" / f"vehicle_{i}"), coordinator,
-                                      critic_ref)
+        start_ref = ray.put(start)  # one object for the whole fleet (policy, critic, experience)
+        actors = {i: actor_cls.remote(i, cfg, start_ref, str(run_dir / "checkpoints" / f"vehicle_{i}"), coordinator)
                   for i in range(cfg.fleet.size)}
         ray.get([a.routes_done.remote() for a in actors.values()])  # every actor constructed
         t_loop = time.perf_counter()

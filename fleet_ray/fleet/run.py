@@ -9,7 +9,7 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from fleet_ray.agents.bc import clone_oem_policy
+from fleet_ray.agents.bc import StartingPoint, clone_oem_policy
 from fleet_ray.config import RunConfig
 from fleet_ray.env import PowertrainEnv
 from fleet_ray.fleet.checkpoint import CheckpointDir
@@ -32,9 +32,9 @@ def _routes_done(run_dir: Path, fleet_size: int) -> dict[int, int]:
     return done
 
 
-def initial_policy(cfg: RunConfig) -> tuple[dict[str, torch.Tensor], dict[str, Any], dict[str, torch.Tensor] | None]:
-    """The identical sub-optimal starting policy: the OEM controller, cloned (paper Sec. 4.2), with
-    the critic warmed up on it (or None)."""
+def initial_policy(cfg: RunConfig) -> StartingPoint:
+    """The identical sub-optimal starting policy: the shipped controller, cloned (paper Sec. 4.2),
+    with a critic warmed up on it and its experience."""
     cache = cfg.bc_cache_dir or os.path.join(os.path.expanduser("~"), ".cache", "fleet_ray")
     return clone_oem_policy(cfg.env, cfg.agent, seed=cfg.seed, cache_dir=cache, num_steps=cfg.bc_steps,
                             epochs=cfg.bc_epochs)
@@ -51,7 +51,8 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     if cfg.ray.mode == "serial" or cfg.ray.mode == "local":
         torch.set_num_threads(cfg.agent.torch_threads)
-    init, bc_report, init_critic = initial_policy(cfg)
+    start = initial_policy(cfg)
+    init, bc_report = start.policy, start.report
     scenario = build_scenario(cfg.scenario, cfg.fleet.size)
     probe = PowertrainEnv(scenario.eval_route, cfg.env, randomize=False)
     spaces = (probe.observation_space, probe.action_space)
@@ -71,7 +72,7 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
 
     try:
         if cfg.ray.mode == "serial":
-            vehicles = [Vehicle(i, cfg, init, ckpt_root / f"vehicle_{i}", init_critic) for i in range(cfg.fleet.size)]
+            vehicles = [Vehicle(i, cfg, start, ckpt_root / f"vehicle_{i}") for i in range(cfg.fleet.size)]
             coordinator = None
             coord_ckpt = CheckpointDir(ckpt_root / "coordinator")
             if cfg.algo != "individual":
@@ -84,7 +85,7 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
         else:
             from fleet_ray.fleet.ray_runner import run_ray  # Ray stays at the edge
 
-            ray_stats = run_ray(cfg, run_dir, init, spaces, done, on_route, outputs.on_coordinator, init_critic)
+            ray_stats = run_ray(cfg, run_dir, start, spaces, done, on_route, outputs.on_coordinator)
     finally:
         bar.close()
     summary = outputs.finish({**ray_stats, "bc": {k: v for k, v in bc_report.items()

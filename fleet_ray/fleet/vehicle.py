@@ -18,12 +18,14 @@ import numpy as np
 import torch
 
 from fleet_ray.agents import MPOLearner
+from fleet_ray.agents.bc import StartingPoint
 from fleet_ray.config import RunConfig
 from fleet_ray.core import AgentContribution, GroupPolicy, state_dict_nbytes
 from fleet_ray.env import PowertrainEnv, evaluate
 from fleet_ray.fleet.checkpoint import CheckpointDir
 from fleet_ray.routes import build_scenario
 
+STOCHASTIC_METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
 LEARNS_LOCALLY = {"individual": True, "shared": True, "impala": False, "modified_impala": True}
 SENDS_EXPERIENCE = {"individual": False, "shared": False, "impala": True, "modified_impala": True}
 
@@ -58,8 +60,10 @@ class Exchange(Protocol):
 
 
 class Vehicle:
-    def __init__(self, vehicle_id: int, cfg: RunConfig, init_policy: dict[str, torch.Tensor],
-                 checkpoint_dir: str | Path | None = None, init_critic: dict[str, torch.Tensor] | None = None):
+    def __init__(self, vehicle_id: int, cfg: RunConfig, start: StartingPoint | dict[str, torch.Tensor],
+                 checkpoint_dir: str | Path | None = None):
+        """`start`: the common StartingPoint (policy, warmed-up critic, the clone's experience), or
+        policy weights alone (a fresh critic and an empty buffer)."""
         self.id = vehicle_id
         self.cfg = cfg
         self.scheme = cfg.algo
@@ -67,10 +71,14 @@ class Vehicle:
         probe = PowertrainEnv(self.scenario.eval_route, cfg.env, randomize=False)
         self.learner = MPOLearner(probe.observation_space, probe.action_space, cfg.agent,
                                   seed=vehicle_seed(cfg.seed, vehicle_id))
+        init_policy = start.policy if isinstance(start, StartingPoint) else start
         self.learner.load_policy_weights(init_policy)
         self.learner.set_anchor(init_policy)  # the anchor trust region is measured from the common start
-        if init_critic is not None:  # the critic warmed up on the starting policy (docs/learner.md)
-            self.learner.load_critic_weights(init_critic)
+        if isinstance(start, StartingPoint):  # docs/learner.md, "Critic warm-up"
+            self.learner.load_critic_weights(start.critic)
+            if start.critic_opt is not None:
+                self.learner.critic_opt.load_state_dict(start.critic_opt)
+            self.learner.observe_batch(start.experience)
         self.rng = np.random.default_rng(vehicle_seed(cfg.seed, vehicle_id))
         self.routes_done = 0
         self.sim_time_s = 0.0
@@ -144,6 +152,15 @@ class Vehicle:
             self.group = central
         c0 = time.process_time()
         row = dict(evaluate(lambda o: self.learner.act(o, greedy=True)[0], self.scenario.eval_route, self.cfg.env))
+        # The stochastic policy beside the greedy one (it is what drives and what the critic judges); its
+        # own generator, so the evaluation leaves the training stream of random numbers untouched.
+        train_rng = self.learner.act_rng
+        self.learner.act_rng = np.random.default_rng([vehicle_seed(self.cfg.seed, self.id), self.routes_done])
+        try:
+            stoch = evaluate(lambda o: self.learner.act(o)[0], self.scenario.eval_route, self.cfg.env)
+        finally:
+            self.learner.act_rng = train_rng
+        row.update({f"stoch_{k}": float(stoch[k]) for k in STOCHASTIC_METRICS})
         used = self.group_version
         row.update(eval_cpu_s=time.process_time() - c0, vehicle=self.id, route_idx=self.routes_done, route_name=self._route_name,
                    sim_time_s=self.sim_time_s, group_version=used,

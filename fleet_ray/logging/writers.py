@@ -19,6 +19,9 @@ METRIC_COLUMNS: dict[str, pa.DataType] = {
     "accel_rmse": pa.float64(), "shifts_per_km": pa.float64(), "collisions": pa.int64(),
     "fuel_g": pa.float64(), "distance_km": pa.float64(), "group_version": pa.int64(),
     "policy_lag": pa.int64(), "wall_time_s": pa.float64(),
+    # the same evaluation with the stochastic (acting) policy
+    "stoch_reward_per_step": pa.float64(), "stoch_mpg": pa.float64(), "stoch_accel_rmse": pa.float64(),
+    "stoch_shifts_per_km": pa.float64(),
 }
 TIMING_COLUMNS: dict[str, pa.DataType] = {
     "run_id": pa.string(), "kind": pa.string(), "vehicle": pa.int64(), "index": pa.int64(),
@@ -83,6 +86,9 @@ class TensorBoardLogger:
         v, r = int(row["vehicle"]), int(row["route_idx"])
         for k in FLEET_METRICS + ("collisions", "policy_lag", "group_version"):
             self.scalar(f"vehicle_{v}/{k}", row[k], r)
+        for k in FLEET_METRICS:
+            if f"stoch_{k}" in row:
+                self.scalar(f"vehicle_{v}/stochastic/{k}", row[f"stoch_{k}"], r)
         done = self._by_route.setdefault(r, {})
         done[v] = row
         if len(done) == self.fleet_size:

@@ -21,7 +21,8 @@ from fleet_ray.validation import require
 
 def stack_state_dicts(dicts: Sequence[Mapping[str, torch.Tensor]], template: nn.Module, what: str,
                       device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
-    """Stack N state dicts of `template`'s architecture along a new axis 0 (float32, on device)."""
+    """Stack N state dicts of `template`'s architecture along a new axis 0 (on device): floating tensors as
+    float32, integer buffers (the gear-action mask index) keep their dtype."""
     reference = template.state_dict()
     stacked: dict[str, torch.Tensor] = {}
     for i, d in enumerate(dicts):
@@ -31,7 +32,8 @@ def stack_state_dicts(dicts: Sequence[Mapping[str, torch.Tensor]], template: nn.
             require(tuple(d[k].shape) == tuple(ref.shape), f"{what}[{i}][{k!r}].shape", tuple(d[k].shape),
                     f"{tuple(ref.shape)}")
     for k in reference:
-        stacked[k] = torch.stack([torch.as_tensor(d[k]).to(torch.float32) for d in dicts]).to(device)
+        dtype = torch.float32 if reference[k].is_floating_point() else reference[k].dtype
+        stacked[k] = torch.stack([torch.as_tensor(d[k]).to(dtype) for d in dicts]).to(device)
     return stacked
 
 

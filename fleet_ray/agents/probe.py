@@ -1,0 +1,93 @@
+"""Critic probe: the critic's Q for each discrete action against Monte-Carlo returns (docs/learner.md).
+
+"When something does not learn, measure the critic against Monte-Carlo returns before changing
+the policy step." For a probe state (an environment snapshot and its observation) and each
+operable discrete action a^d: take (a^c = the policy's mean, a^d), then follow the learner's
+stochastic policy; the discounted return over `horizon` steps (plus gamma^horizon V from the
+critic, so the truncation does not bias the comparison) averaged over `rollouts` copies is the
+Monte-Carlo Q^pi(s, a). The report: per probe the critic's and the rollouts' gaps to the policy's
+greedy action, and over probes the sign agreement of those gaps and their mean absolute error.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from fleet_ray.agents.learner import MPOLearner, one_hot
+
+
+@dataclass
+class Probe:
+    env: gym.Env  # a snapshot: deep-copied, never stepped itself
+    obs: np.ndarray
+
+
+def critic_values(learner: MPOLearner, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Q(s, mean torque, k) for every discrete action k, operable mask, the policy's probabilities)."""
+    spec = learner.spec
+    with torch.no_grad():
+        o = torch.as_tensor(obs, dtype=torch.float32)[None]
+        mean, _, logits = learner.policy(o)
+        k = spec.n_disc
+        q = learner.critic(o.expand(k, -1), mean.expand(k, -1), one_hot(torch.arange(k), k))
+        probs = torch.softmax(logits[0], -1)
+    return q.numpy(), (probs > 0).numpy(), probs.numpy()
+
+
+def mc_return(learner: MPOLearner, probe: Probe, first_disc: int, horizon: int, gamma: float,
+              rng: np.random.Generator) -> float:
+    env = copy.deepcopy(probe.env)
+    spec = learner.spec
+    with torch.no_grad():
+        mean, _, _ = learner.policy(torch.as_tensor(probe.obs, dtype=torch.float32)[None])
+    action = spec.to_env(mean[0].numpy(), first_disc)
+    total, disc = 0.0, 1.0
+    saved = learner.act_rng
+    learner.act_rng = rng
+    try:
+        for t in range(horizon):
+            obs, r, terminated, truncated, _ = env.step(action)
+            total += disc * r
+            disc *= gamma
+            if terminated or truncated:
+                return total
+            action, _ = learner.act(obs)
+        return total + disc * _v(learner, obs)
+    finally:
+        learner.act_rng = saved
+
+
+def _v(learner: MPOLearner, obs: np.ndarray) -> float:
+    q, _, probs = critic_values(learner, obs)
+    return float((q * probs).sum())
+
+
+def probe_critic(learner: MPOLearner, probes: list[Probe], horizon: int = 200, rollouts: int = 4,
+                 seed: int = 0) -> dict[str, Any]:
+    """Critic vs Monte-Carlo gaps Q(s, k) - Q(s, greedy k) over operable actions k != greedy."""
+    rng = np.random.default_rng(seed)
+    rows, crit_gaps, mc_gaps = [], [], []
+    for p in probes:
+        q, operable, probs = critic_values(learner, p.obs)
+        greedy = int(np.argmax(probs))
+        mc = np.full(len(q), np.nan)
+        for k in np.flatnonzero(operable):
+            mc[k] = float(np.mean([mc_return(learner, p, int(k), horizon, learner.cfg.gamma, rng)
+                                   for _ in range(rollouts)]))
+        for k in np.flatnonzero(operable):
+            if k != greedy:
+                crit_gaps.append(q[k] - q[greedy])
+                mc_gaps.append(mc[k] - mc[greedy])
+        rows.append({"obs": [float(x) for x in p.obs], "greedy": greedy, "probs": probs.tolist(),
+                     "critic_q": q.tolist(), "mc_q": mc.tolist()})
+    c, m = np.asarray(crit_gaps), np.asarray(mc_gaps)
+    return {"probes": rows, "num_gaps": int(len(c)),
+            "sign_agreement": float(np.mean(np.sign(c) == np.sign(m))) if len(c) else float("nan"),
+            "gap_mae": float(np.mean(np.abs(c - m))) if len(c) else float("nan"),
+            "mc_gap_mean": float(np.mean(m)) if len(m) else float("nan"),
+            "critic_gap_mean": float(np.mean(c)) if len(c) else float("nan")}
