@@ -25,6 +25,9 @@ from fleet_ray.routes import load_cycle
 CFG = MPOConfig(hidden_sizes=[64, 64], batch_size=240, num_batches=10, num_action_samples=10, bc_critic_steps=0,
                 min_replay_size=240)
 UPDATES = 20
+# The transmission's reversal inhibit also stops the hunting trap (docs/simulator.md); off here, so
+# that the test shows what the anchor alone does.
+ENV = EnvConfig(shift_reversal_inhibit_s=0.0)
 
 
 class DownshiftLovingCritic(nn.Module):
@@ -50,14 +53,14 @@ def test_anchor_loss_is_zero_gradient_inside_and_pulls_outside():
     assert float(off.detach()) == 0.0 and d_off == {}
 
 
-def _drive_with_wrong_critic(weights, cfg: MPOConfig, route, monkeypatch) -> tuple[dict, dict]:
+def _drive_with_wrong_critic(weights, cfg: MPOConfig, route, monkeypatch, env_cfg: EnvConfig = ENV) -> tuple[dict, dict]:
     import fleet_ray.agents.learner as learner_module
 
     polyak = learner_module._polyak
     # the fixed critic has no parameters to track; the target policy's update is untouched
     monkeypatch.setattr(learner_module, "_polyak",
                         lambda t, o, r: None if isinstance(t, DownshiftLovingCritic) else polyak(t, o, r))
-    env = make_env(route, EnvConfig(), randomize=True, seed=0)
+    env = make_env(route, env_cfg, randomize=True, seed=0)
     learner = MPOLearner(env.observation_space, env.action_space, cfg, seed=0)
     learner.load_policy_weights(weights)
     learner.set_anchor(weights)
@@ -71,19 +74,25 @@ def _drive_with_wrong_critic(weights, cfg: MPOConfig, route, monkeypatch) -> tup
     diag = {}
     for _ in range(UPDATES):
         diag = learner.update()
-    return evaluate(lambda o: learner.act(o, greedy=True)[0], route, EnvConfig()), diag
+    return evaluate(lambda o: learner.act(o, greedy=True)[0], route, env_cfg), diag
 
 
-def test_a_wrong_critic_collapses_plain_mpo_but_not_the_anchored_one(bc_cache, monkeypatch):
-    start = clone_oem_policy(EnvConfig(), CFG, seed=0, cache_dir=bc_cache, num_steps=20_000, epochs=12)
-    weights, report = start.policy, start.report
+def test_a_wrong_critic_collapses_plain_mpo_but_not_the_anchored_or_inhibited_one(bc_cache, monkeypatch):
+    start_point = clone_oem_policy(ENV, CFG, seed=0, cache_dir=bc_cache, num_steps=20_000, epochs=12)
+    weights, report = start_point.policy, start_point.report
     route = load_cycle(report["eval_route"])
-    start = report["clone_reward_per_step"]
-    plain, _ = _drive_with_wrong_critic(weights, dataclasses.replace(CFG, anchor_kl_continuous=0.0,
-                                                                     anchor_kl_discrete=0.0), route, monkeypatch)
-    anchored, diag = _drive_with_wrong_critic(weights, CFG, route, monkeypatch)
+    start, start_shifts = report["clone_reward_per_step"], report["clone_shifts_per_km"]
+    plain_cfg = dataclasses.replace(CFG, anchor_kl_continuous=0.0, anchor_kl_discrete=0.0)
+    plain, _ = _drive_with_wrong_critic(weights, plain_cfg, route, monkeypatch)
     assert plain["reward_per_step"] < start - 0.05, (plain, start)  # the trap: the check can fail
+    # the anchor alone (inhibit off) at 0.1 nats holds the policy
+    tight = dataclasses.replace(CFG, anchor_kl_discrete=0.1)
+    anchored, diag = _drive_with_wrong_critic(weights, tight, route, monkeypatch)
     assert anchored["reward_per_step"] >= start - 0.02, (anchored, start)
-    assert anchored["shifts_per_km"] <= 3.0 * report["clone_shifts_per_km"] + 1.0, anchored
-    assert diag["kl_anchor_d"] < 3.0 * CFG.anchor_kl_discrete, diag
+    assert anchored["shifts_per_km"] <= 3.0 * start_shifts + 1.0, anchored
+    assert diag["kl_anchor_d"] < 3.0 * tight.anchor_kl_discrete, diag
     assert np.isfinite(diag["alpha_anchor_d"]) and diag["alpha_anchor_d"] > 0.0
+    # the defaults: the transmission's reversal inhibit on, the anchor at its default bound
+    inhibited, _ = _drive_with_wrong_critic(weights, CFG, route, monkeypatch, EnvConfig())
+    assert inhibited["reward_per_step"] >= start - 0.02, (inhibited, start)
+    assert inhibited["shifts_per_km"] <= 3.0 * start_shifts + 1.0, inhibited

@@ -87,10 +87,10 @@ def test_mpo_from_the_clone_does_not_degrade_it_badly(oem_clone):
 def test_the_starting_point_carries_a_warmed_critic_and_the_clone_experience(oem_clone):
     cfg, cache, weights, report = oem_clone
     start = clone_oem_policy(EnvConfig(), cfg, seed=0, cache_dir=cache, num_steps=20_000, epochs=12)
-    assert len(start.experience["reward"]) == 20_000 and start.experience["obs"].shape == (20_000, 11)
+    assert len(start.experience["reward"]) == 20_000 and start.experience["obs"].shape == (20_000, 12)
     # the warm-up moved the critic's values to the clone's return scale (a fresh critic sits near 0)
     assert report["critic_warmup_q_mean"] < -5.0, report
     assert start.critic_opt is not None and start.critic_opt["state"], "the warm-up's Adam moments"
     # the afterstate block is configured: up/stay/down differ in their inputs even where obs is the same
     assert int((start.critic["afterstate_index"] >= 0).sum()) == 6
-    assert start.policy["disc_mask_index"].tolist() == [10, -1, 9]
+    assert start.policy["disc_mask_index"].tolist() == [10, 11, 9]

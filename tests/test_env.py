@@ -37,7 +37,7 @@ def test_gymnasium_checker_passes_and_env_is_registered():
     obs, _ = made.reset(seed=3)
     assert made.observation_space.contains(obs)
     assert np.all(np.isfinite(made.observation_space.low)) and np.all(np.isfinite(made.observation_space.high))
-    assert obs.shape == (11,) and obs.dtype == np.float32
+    assert obs.shape == (12,) and obs.dtype == np.float32
 
 
 def test_coast_down_matches_independent_rk4_within_one_percent():
@@ -307,3 +307,26 @@ def test_a_shift_is_not_reversed_within_the_inhibit_time():
     free.reset(seed=0)
     free.step((torque(2000.0), 0))
     assert free.step((torque(2000.0), 2))[4]["gear"] == g  # without the inhibit it hunts freely
+
+
+def test_at_the_rev_limit_the_transmission_upshifts_and_stay_is_flagged_inoperable():
+    cfg = EnvConfig()
+    k = pt.rpm_per_mps(cfg.final_drive_ratio, cfg.wheel_radius_m)
+    v = 2150.0 / k[3]  # 2,150 rpm in 3rd: above the governed speed
+    env = PowertrainEnv(constant_route(v, 30), cfg, randomize=False)
+    env.reset(seed=0)
+    env._gear = 3
+    obs, *_, info = env.step((torque(0.0), KEEP))  # "stay" asked at the limit: the TCU upshifts
+    assert info["gear"] == 4 and info["reward_shift"] < 0
+    below = PowertrainEnv(constant_route(2000.0 / k[3], 30), cfg, randomize=False)
+    below.reset(seed=0)
+    below._gear = 3
+    assert below.step((torque(0.0), KEEP))[4]["gear"] == 3  # under the limit "stay" stays
+    off = PowertrainEnv(constant_route(v, 30), EnvConfig(rev_limit_upshift=False), randomize=False)
+    off.reset(seed=0)
+    off._gear = 3
+    assert off.step((torque(0.0), KEEP))[4]["gear"] == 3
+    # the flag: from the derived features directly (what the policy's mask reads)
+    from fleet_ray.env.environment import derived_features
+    assert derived_features(v, 3, k)[5] == 0.0 and derived_features(2000.0 / k[3], 3, k)[5] == 1.0
+    assert derived_features(v, 10, k)[5] == 1.0  # no gear above: staying is the only choice

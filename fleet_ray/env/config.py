@@ -55,6 +55,9 @@ class EnvConfig:
     # Transmission control: a shift may not be reversed (up then down, or down then up) within this
     # time of the previous one, as a TCU's anti-hunting logic does (docs/simulator.md); 0 = off.
     shift_reversal_inhibit_s: float = 3.0
+    # Over-speed protection: at the rev limit (governed speed) in gear, the TCU upshifts if it can
+    # ("stay" is not operable there; docs/simulator.md).
+    rev_limit_upshift: bool = True
     # Reward normalisers and episode end
     max_accel_error: float = 3.0  # Delta A_max [m/s^2], paper Table 1 "A_max"
     collision_penalty: float = 300.0  # subtracted once on collision (> |worst step reward| / (1 - gamma))

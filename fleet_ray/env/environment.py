@@ -30,14 +30,15 @@ from fleet_ray.routes.route import Route, as_route
 from fleet_ray.validation import ConfigError, require
 
 RPM_OBS_MAX = 3000.0  # engine-speed features are capped here (a low gear at high speed would be far above)
-OBS_LOW = np.array([0.0, -6.0, MIN_DEMAND_MPS2, 1.0, MIN_DEMAND_MPS2, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+OBS_LOW = np.array([0.0, -6.0, MIN_DEMAND_MPS2, 1.0, MIN_DEMAND_MPS2, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
                    dtype=np.float32)
-OBS_HIGH = np.array([45.0, 6.0, 6.0, pt.N_GEARS, 6.0, pt.N_GEARS, RPM_OBS_MAX, RPM_OBS_MAX, RPM_OBS_MAX, 1.0, 1.0],
+OBS_HIGH = np.array([45.0, 6.0, 6.0, pt.N_GEARS, 6.0, pt.N_GEARS, RPM_OBS_MAX, RPM_OBS_MAX, RPM_OBS_MAX, 1.0, 1.0, 1.0],
                     dtype=np.float32)
+REV_LIMIT_RPM = pt.GOVERNED_RPM  # at or above it in gear, "stay" is not operable while an upshift is
 PAPER_STATE_DIM = 6  # the paper's state; the rest of the observation is derived from it
 # Discrete action index -> observation index of its operability flag (-1: always operable); read by the
 # policy to mask refused gear changes (fleet_ray.agents.networks.set_action_mask_index).
-GEAR_ACTION_MASK_OBS = (10, -1, 9)
+GEAR_ACTION_MASK_OBS = (10, 11, 9)
 # The critic's afterstate block (fleet_ray.agents.networks.set_afterstate_features): for gear actions
 # (down, stay, up) the gear they lead to (obs 3 - 1 / + 0 / + 1), its engine speed (obs 8 / 6 / 7) and
 # whether the action shifts (1 / 0 / 1). Masked (inoperable) actions are never scored.
@@ -71,10 +72,11 @@ def _max_power_table(wheel_radius: float, final_drive: float) -> tuple[float, ..
 
 
 def derived_features(v: float, gear: int, rpm_per_mps: tuple[float, ...], up_blocked: bool = False,
-                     down_blocked: bool = False) -> tuple[float, float, float, float, float]:
+                     down_blocked: bool = False, rev_limit: bool = True) -> tuple[float, float, float, float, float, float]:
     """Engine speed in the gear, one up and one down (0 where absent, capped), and the operability of an
-    upshift / a downshift by the same rules step() enforces: the engine speed stays in [idle, governed],
-    and a shift does not reverse the last one within the reversal inhibit (`*_blocked`)."""
+    upshift / a downshift / staying by the same rules step() enforces: a shift keeps the engine speed
+    in [idle, governed] and does not reverse the last one within the reversal inhibit (`*_blocked`);
+    staying is not operable at the rev limit while an upshift is (`rev_limit`: the TCU upshifts)."""
     def rpm(g: int) -> float:
         if not 1 <= g <= pt.N_GEARS:
             return 0.0
@@ -82,7 +84,8 @@ def derived_features(v: float, gear: int, rpm_per_mps: tuple[float, ...], up_blo
         return r if r < RPM_OBS_MAX else RPM_OBS_MAX
     up_ok = gear < pt.N_GEARS and v * rpm_per_mps[gear + 1] >= pt.IDLE_RPM and not up_blocked
     down_ok = gear > 1 and v * rpm_per_mps[gear - 1] <= pt.GOVERNED_RPM and not down_blocked
-    return rpm(gear), rpm(gear + 1), rpm(gear - 1), float(up_ok), float(down_ok)
+    stay_ok = not (rev_limit and up_ok and v * rpm_per_mps[gear] >= REV_LIMIT_RPM)
+    return rpm(gear), rpm(gear + 1), rpm(gear - 1), float(up_ok), float(down_ok), float(stay_ok)
 
 
 class PowertrainEnv(gym.Env):
@@ -172,8 +175,8 @@ class PowertrainEnv(gym.Env):
         self._inhibit_left = 0  # steps during which that shift may not be reversed
         self._a_des = self._idm(v, self._v_lead[0], gap)
         a_des = _clip(self._a_des, MIN_DEMAND_MPS2, 6.0)
-        obs = np.array([min(v, V_OBS_MAX), 0.0, a_des, gear, a_des, gear, *derived_features(v, gear, self._rpm_per_mps)],
-                       dtype=np.float32)
+        obs = np.array([min(v, V_OBS_MAX), 0.0, a_des, gear, a_des, gear,
+                        *derived_features(v, gear, self._rpm_per_mps, rev_limit=c.rev_limit_upshift)], dtype=np.float32)
         info = {"mass_kg": self.mass_kg, "headway_s": self.headway_s, "s0_m": self.s0_m, "gap_m": gap}
         return obs, info
 
@@ -225,6 +228,12 @@ class PowertrainEnv(gym.Env):
         if new_gear != gear and 1 <= new_gear <= pt.N_GEARS and not reverses:
             rpm_new = v * self._rpm_per_mps[new_gear]
             shifted = rpm_new >= pt.IDLE_RPM if new_gear > gear else rpm_new <= pt.GOVERNED_RPM
+        if (not shifted and c.rev_limit_upshift and gear < pt.N_GEARS and v * self._rpm_per_mps[gear] >= REV_LIMIT_RPM
+                and not (self._inhibit_left > 0 and self._last_shift < 0)
+                and v * self._rpm_per_mps[gear + 1] >= pt.IDLE_RPM):
+            # the engine is at its rev limit and an upshift is operable: the TCU takes it (over-speed
+            # protection; the stay flag of the observation said so), whatever was asked
+            new_gear, shift, shifted = gear + 1, 2, True
         if shifted:
             # refused at the next inhibit_steps - 1 steps: reversing is allowed shift_reversal_inhibit_s after
             self._last_shift, self._inhibit_left = shift - 1, max(self._inhibit_steps - 1, 0)
@@ -300,7 +309,8 @@ class PowertrainEnv(gym.Env):
         self._v, self._gear, self._a_des = v_new, new_gear, a_des
         obs = np.array([v_new if v_new < V_OBS_MAX else V_OBS_MAX, _clip(accel, -6.0, 6.0), _clip(a_des, MIN_DEMAND_MPS2, 6.0), new_gear,
                         _clip(a_des_prev, MIN_DEMAND_MPS2, 6.0), gear,
-                        *derived_features(v_new, new_gear, self._rpm_per_mps, *self._blocked())], dtype=np.float32)
+                        *derived_features(v_new, new_gear, self._rpm_per_mps, *self._blocked(), c.rev_limit_upshift)],
+                       dtype=np.float32)
         truncated = k >= self._steps and not collision
         if collision:
             self._k = self._steps  # no further steps
