@@ -50,7 +50,6 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
     vehicles = [Vehicle(i, cfg, start, None) for i in range(cfg.fleet.size)]
     for v in vehicles:
         v.scenario.eval_route = eval_route
-    probe = vehicles[0].learner
     coordinator = None
     if cfg.algo != "individual":
         from fleet_ray.env import PowertrainEnv
@@ -93,7 +92,6 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
         log(f"  route {r:3d}: reward {row['reward_per_step']['mean']:.4f} [{row['reward_per_step']['min']:.4f}, "
             f"{row['reward_per_step']['max']:.4f}]  mpg {row['mpg']['mean']:.3f}  rmse {row['accel_rmse']['mean']:.3f}  "
             f"shifts/km {row['shifts_per_km']['mean']:.2f} (max {row['shifts_per_km']['max']:.2f})  {row['wall_s']}s")
-    del probe
     return rows
 
 

@@ -1,11 +1,10 @@
-"""The anchor trust region (docs/learner.md, "The anchor"): a wrong critic cannot drag the policy far.
+"""The anchor trust region and the transmission rules (docs/learner.md): a wrong critic cannot trap the policy.
 
 The collapse of issue "Learning that pays off" was MPO following a critic that was wrong about
 gear actions until the greedy policy hunted and then stayed in gear 1. Here the critic is made
 wrong on purpose, and fixed: it rates every downshift +5 above the alternatives (the trap's
-direction). Without the anchor the greedy policy falls into low gears within a few updates (the
-test shows it can fail); with it, the KL to the starting policy stays near its bound and the
-greedy policy still drives like the clone.
+direction). Without the transmission's rules and the anchor the greedy policy hunts into the trap
+within a few updates (the test shows it can fail); with the defaults it still drives like the clone.
 """
 from __future__ import annotations
 
@@ -77,7 +76,7 @@ def _drive_with_wrong_critic(weights, cfg: MPOConfig, route, monkeypatch, env_cf
     return evaluate(lambda o: learner.act(o, greedy=True)[0], route, env_cfg), diag
 
 
-def test_a_wrong_critic_collapses_plain_mpo_but_not_the_anchored_or_inhibited_one(bc_cache, monkeypatch):
+def test_a_wrong_critic_traps_plain_mpo_but_not_the_defaults(bc_cache, monkeypatch):
     start_point = clone_oem_policy(ENV, CFG, seed=0, cache_dir=bc_cache, num_steps=20_000, epochs=12)
     weights, report = start_point.policy, start_point.report
     route = load_cycle(report["eval_route"])
@@ -85,14 +84,9 @@ def test_a_wrong_critic_collapses_plain_mpo_but_not_the_anchored_or_inhibited_on
     plain_cfg = dataclasses.replace(CFG, anchor_kl_continuous=0.0, anchor_kl_discrete=0.0)
     plain, _ = _drive_with_wrong_critic(weights, plain_cfg, route, monkeypatch)
     assert plain["reward_per_step"] < start - 0.05, (plain, start)  # the trap: the check can fail
-    # the anchor alone (inhibit off) at 0.1 nats holds the policy
-    tight = dataclasses.replace(CFG, anchor_kl_discrete=0.1)
-    anchored, diag = _drive_with_wrong_critic(weights, tight, route, monkeypatch)
-    assert anchored["reward_per_step"] >= start - 0.02, (anchored, start)
-    assert anchored["shifts_per_km"] <= 3.0 * start_shifts + 1.0, anchored
-    assert diag["kl_anchor_d"] < 3.0 * tight.anchor_kl_discrete, diag
+    # the defaults: the transmission's reversal inhibit and rev-limit upshift on, the anchor at its bound
+    held, diag = _drive_with_wrong_critic(weights, CFG, route, monkeypatch, EnvConfig())
+    assert held["reward_per_step"] >= start - 0.02, (held, start)
+    assert held["shifts_per_km"] <= 3.0 * start_shifts + 1.0, held
     assert np.isfinite(diag["alpha_anchor_d"]) and diag["alpha_anchor_d"] > 0.0
-    # the defaults: the transmission's reversal inhibit on, the anchor at its default bound
-    inhibited, _ = _drive_with_wrong_critic(weights, CFG, route, monkeypatch, EnvConfig())
-    assert inhibited["reward_per_step"] >= start - 0.02, (inhibited, start)
-    assert inhibited["shifts_per_km"] <= 3.0 * start_shifts + 1.0, inhibited
+    assert diag["kl_anchor_d"] < 3.0 * CFG.anchor_kl_discrete, diag

@@ -18,6 +18,7 @@ from fleet_ray.env.environment import PowertrainEnv, with_mass
 from fleet_ray.env.metrics import mpg
 from fleet_ray.env.oem import Calibration, OEMController
 from fleet_ray.routes.route import Route
+from fleet_ray.validation import ConfigError
 
 TERMS = ("accel_error", "fuel_rate", "shift", "torque", "power_reserve")
 
@@ -64,7 +65,7 @@ def calibration_grid(up_lo: Iterable[float], up_span: Iterable[float], down_lo: 
     for ul, us, dl, g in itertools.product(up_lo, up_span, down_lo, gains):
         try:
             out.append(Calibration((ul, min(ul + us, 2100.0)), (dl, dl + down_span), g))
-        except Exception:  # an inconsistent corner of the grid (downshift above upshift)
+        except ConfigError:  # an inconsistent corner of the grid (downshift above upshift)
             continue
     return out
 

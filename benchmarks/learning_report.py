@@ -1,0 +1,79 @@
+"""The issue's targets checked on benchmarks/learning.py results; a markdown table and JSON verdicts.
+
+    python benchmarks/learning_report.py benchmarks/results/learning_s2_*.json [--markdown]
+
+Per (scheme, seed): the start (route -1: the clone, before learning), the mean over the last 5
+routes of the fleet mean with the min-max over vehicles and routes, and the checks:
+- no collapse: every vehicle at every evaluation has reward/step >= its start - 0.02 and
+  shifts/km <= 3x the shipped controller's;
+- improvement (shared): last-5 fleet mean reward/step better than the shipped controller's and at
+  least half-way to the tuned anchor, MPG >= shipped, accel RMSE <= shipped + 0.02.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def verdicts(run: dict, ref: dict) -> dict:
+    routes = run["routes"]
+    start, learned = routes[0], routes[1:]
+    shipped, tuned = ref["shipped"], ref["tuned"]
+    worst_drop = min(v["reward_per_step"] - s["reward_per_step"]
+                     for r in learned for v, s in zip(r["vehicles"], start["vehicles"]))
+    max_shifts = max(v["shifts_per_km"] for r in learned for v in r["vehicles"])
+    last = learned[-5:]
+    last5 = {m: float(np.mean([r[m]["mean"] for r in last])) for m in ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")}
+    band = {m: (float(min(v[m] for r in last for v in r["vehicles"])), float(max(v[m] for r in last for v in r["vehicles"])))
+            for m in last5}
+    half = shipped["reward_per_step"] + 0.5 * (tuned["reward_per_step"] - shipped["reward_per_step"])
+    closed = (last5["reward_per_step"] - shipped["reward_per_step"]) / (tuned["reward_per_step"] - shipped["reward_per_step"])
+    return {
+        "scheme": run["scheme"], "seed": run["seed"], "routes": len(learned),
+        "start_reward_mean": start["reward_per_step"]["mean"], "last5": last5, "last5_vehicle_range": band,
+        "worst_vehicle_drop_from_start": worst_drop, "max_vehicle_shifts_per_km": max_shifts,
+        "no_collapse": bool(worst_drop >= -0.02 and max_shifts <= 3.0 * shipped["shifts_per_km"]),
+        "fraction_of_headroom_closed": closed,
+        "improvement": bool(last5["reward_per_step"] > shipped["reward_per_step"] and last5["reward_per_step"] >= half
+                            and last5["mpg"] >= shipped["mpg"] and last5["accel_rmse"] <= shipped["accel_rmse"] + 0.02),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("files", nargs="+")
+    ap.add_argument("--markdown", action="store_true")
+    ap.add_argument("--routes", type=int, default=0,
+                    help="judge only the first N learned routes of each run (0: all); a longer run of the same "
+                         "seed and settings is deterministic, so its first N routes are the N-route run")
+    args = ap.parse_args()
+    out, ref = [], None
+    for f in args.files:
+        d = json.loads(Path(f).read_text())
+        ref = d["reference"]
+        for _, r in sorted(d["runs"].items()):
+            if args.routes:
+                r = dict(r, routes=r["routes"][:args.routes + 1])
+            out.append(verdicts(r, ref))
+    if not args.markdown:
+        print(json.dumps({"reference": ref, "runs": out}))
+        return
+    s, t = ref["shipped"], ref["tuned"]
+    print(f"Shipped controller: {s['reward_per_step']:.4f} reward/step, {s['mpg']:.2f} MPG, RMSE {s['accel_rmse']:.3f}, "
+          f"{s['shifts_per_km']:.2f} shifts/km; tuned anchor: {t['reward_per_step']:.4f}, {t['mpg']:.2f} MPG, "
+          f"RMSE {t['accel_rmse']:.3f}, {t['shifts_per_km']:.2f} shifts/km.\n")
+    print("| scheme | seed | routes | start | last 5: reward/step [vehicle min, max] | MPG | accel RMSE | shifts/km | headroom closed | worst drop | max shifts/km | no collapse | improvement |")
+    print("|---|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---|---|")
+    for v in out:
+        l5, b = v["last5"], v["last5_vehicle_range"]
+        print(f"| {v['scheme']} | {v['seed']} | {v['routes']} | {v['start_reward_mean']:.4f} | {l5['reward_per_step']:.4f} "
+              f"[{b['reward_per_step'][0]:.4f}, {b['reward_per_step'][1]:.4f}] | {l5['mpg']:.2f} | {l5['accel_rmse']:.3f} | "
+              f"{l5['shifts_per_km']:.2f} | {100 * v['fraction_of_headroom_closed']:.0f} % | {v['worst_vehicle_drop_from_start']:+.4f} | "
+              f"{v['max_vehicle_shifts_per_km']:.2f} | {'yes' if v['no_collapse'] else 'NO'} | {'yes' if v['improvement'] else 'no'} |")
+
+
+if __name__ == "__main__":
+    main()
