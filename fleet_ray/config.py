@@ -6,6 +6,7 @@ passes typed objects down; nothing below it reads a DictConfig.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Optional
 
 from fleet_ray.agents.config import MPOConfig
 from fleet_ray.env.config import EnvConfig, RewardWeights
@@ -39,9 +40,12 @@ class FleetConfig:
 class RayConfig:
     mode: str = "local"  # "local": embedded runtime; "cluster": connect to `address`; "serial": no Ray
     address: str = ""  # e.g. "auto" or "ray://head:10001" when mode=cluster
-    num_cpus_per_vehicle: float = 0.1
+    # CPU shares. None (the default): 0.1 each, or on a local runtime less, so that the whole fleet
+    # fits the CPUs there are (fleet_ray.fleet.ray_runner.cpu_shares). A number is used as given
+    # and a local fleet that does not fit is refused.
+    num_cpus_per_vehicle: Optional[float] = None
     num_gpus_per_vehicle: float = 0.0
-    num_cpus_coordinator: float = 0.1
+    num_cpus_coordinator: Optional[float] = None
     num_gpus_coordinator: float = 0.0
     max_restarts: int = 3
 
@@ -51,7 +55,8 @@ class RayConfig:
         require(self.mode != "cluster" or bool(self.address), "ray.address", self.address,
                 "a cluster address when ray.mode=cluster")
         for name in ("num_cpus_per_vehicle", "num_gpus_per_vehicle", "num_cpus_coordinator", "num_gpus_coordinator"):
-            require(getattr(self, name) >= 0, f"ray.{name}", getattr(self, name), "a number >= 0")
+            value = getattr(self, name)
+            require(value is None or value >= 0, f"ray.{name}", value, "a number >= 0 (or null: automatic)")
         require(self.max_restarts >= 0, "ray.max_restarts", self.max_restarts, "an integer >= 0")
 
 

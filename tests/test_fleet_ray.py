@@ -81,5 +81,25 @@ def test_a_fleet_that_does_not_fit_the_local_cpus_is_refused(tmp_path, bc_cache,
 
     cfg = tiny_config("shared", bc_cache, mode="local")
     cfg.ray.num_cpus_per_vehicle = 1.5  # 2 x 1.5 + 0.25 > the runtime's CPUs
-    with pytest.raises(ConfigError, match=r"ray.num_cpus_per_vehicle=1.5: 2 vehicles \+ coordinator .* need 3.25 CPUs"):
+    with pytest.raises(ConfigError, match=r"ray.num_cpus_per_vehicle=1.5, ray.num_cpus_coordinator=0.25: 2 vehicles \(1.5 CPU each\) "
+                       r"\+ coordinator \(0.25\) need 3.25 CPUs"):
         run(cfg, tmp_path, quiet=True)
+
+
+def test_unset_cpu_shares_fit_the_local_runtime_and_set_ones_are_kept(bc_cache):
+    from fleet_ray.fleet.ray_runner import check_fits, cpu_shares
+
+    cfg = tiny_config("shared", bc_cache, mode="local", size=20)
+    cfg.ray.num_cpus_per_vehicle = cfg.ray.num_cpus_coordinator = None
+    vehicle, coord = cpu_shares(cfg, have_cpus=2.0)
+    assert vehicle == coord == 0.0952  # 2 CPUs / 21 actors, rounded down to Ray's 4 decimals
+    check_fits(cfg, (vehicle, coord), 2.0)
+    assert cpu_shares(cfg, have_cpus=16.0) == (0.1, 0.1)  # room: the default share
+    assert cpu_shares(cfg, have_cpus=None) == (0.1, 0.1)  # a cluster: not scaled down
+    cfg.ray.num_cpus_coordinator = 1.0  # a set share is kept, the rest share what is left
+    assert cpu_shares(cfg, have_cpus=2.0) == (0.05, 1.0)
+    cfg.algo = "individual"  # no coordinator: the vehicles share all of it
+    cfg.ray.num_cpus_coordinator = None
+    assert cpu_shares(cfg, have_cpus=2.0) == (0.1, 0.1)
+    cfg.fleet.size = 40
+    assert cpu_shares(cfg, have_cpus=2.0)[0] == 0.05

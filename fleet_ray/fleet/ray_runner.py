@@ -147,19 +147,49 @@ def _await_restart(actor: Any, timeout_s: float = 300.0) -> int:
         time.sleep(0.5)
 
 
-def check_fits(cfg: RunConfig) -> None:
-    """Refuse, before creating actors, a local fleet whose CPU shares exceed the runtime's CPUs
-    (Ray would wait forever for the actor that does not fit). A cluster may autoscale: no check."""
+DEFAULT_CPU_SHARE = 0.1  # per vehicle and for the coordinator, where the runtime has room
+
+
+def cpu_shares(cfg: RunConfig, have_cpus: float | None) -> tuple[float, float]:
+    """(per-vehicle, coordinator) CPU shares of the actors.
+
+    A share set in the config is used as given. An unset one (None) is DEFAULT_CPU_SHARE, or, on a
+    local runtime with `have_cpus` CPUs, the fleet's equal part of them when 0.1 each would not fit
+    (20 vehicles and a coordinator on 2 cores: 2/21 each). Shares only tell Ray's scheduler how
+    many actors go on a node; the actors' threads are set by agent.torch_threads.
+    A cluster may autoscale, so there (have_cpus None) the default is not scaled down.
+    """
     rc = cfg.ray
-    if rc.mode != "local":
+    has_coord = cfg.algo != "individual"
+    vehicle, coord = rc.num_cpus_per_vehicle, rc.num_cpus_coordinator
+    if vehicle is not None and coord is not None:
+        return float(vehicle), float(coord)
+    if have_cpus is None:
+        return (DEFAULT_CPU_SHARE if vehicle is None else float(vehicle),
+                DEFAULT_CPU_SHARE if coord is None else float(coord))
+    fixed = (float(vehicle) * cfg.fleet.size if vehicle is not None else 0.0) + \
+        (float(coord) if coord is not None and has_coord else 0.0)
+    n_auto = (cfg.fleet.size if vehicle is None else 0) + (1 if coord is None and has_coord else 0)
+    room = max(have_cpus - fixed, 0.0)
+    auto = DEFAULT_CPU_SHARE if n_auto == 0 else min(DEFAULT_CPU_SHARE, room / n_auto)
+    auto = float(int(auto * 1e4)) / 1e4  # Ray keeps 4 decimals of a resource: round down so it fits
+    return (auto if vehicle is None else float(vehicle)), (auto if coord is None else float(coord))
+
+
+def check_fits(cfg: RunConfig, shares: tuple[float, float], have_cpus: float) -> None:
+    """Refuse, before creating actors, a local fleet whose CPU shares exceed the runtime's CPUs
+    (Ray would wait forever for the actor that does not fit), or leave an automatic share at 0."""
+    vehicle, coord = shares
+    coordinator = coord if cfg.algo != "individual" else 0.0
+    need = vehicle * cfg.fleet.size + coordinator
+    if need <= have_cpus + 1e-9 and vehicle > 0.0:
         return
-    coordinator = rc.num_cpus_coordinator if cfg.algo != "individual" else 0.0
-    need = rc.num_cpus_per_vehicle * cfg.fleet.size + coordinator
-    have = float(ray.cluster_resources().get("CPU", 0.0))
-    if need > have + 1e-9:
-        raise ConfigError(
-            f"ray.num_cpus_per_vehicle={rc.num_cpus_per_vehicle}: {cfg.fleet.size} vehicles + coordinator "
-            f"({coordinator}) need {need:g} CPUs, expected at most the {have:g} CPUs of the local Ray runtime")
+    given = ", ".join(f"ray.{k}={getattr(cfg.ray, k)}" for k in ("num_cpus_per_vehicle", "num_cpus_coordinator")
+                      if getattr(cfg.ray, k) is not None)
+    raise ConfigError(
+        f"{given}: {cfg.fleet.size} vehicles ({vehicle:g} CPU each) + coordinator ({coordinator:g}) need {need:g} "
+        f"CPUs, expected at most the {have_cpus:g} CPUs of the local Ray runtime with a share > 0 per vehicle "
+        "(leave the shares unset to fit them automatically)")
 
 
 def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_done: dict[int, int],
@@ -172,13 +202,17 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
     t0 = time.perf_counter()
     started = init_ray(rc)
     try:
-        check_fits(cfg)
+        have = float(ray.cluster_resources().get("CPU", 0.0)) if rc.mode == "local" else None
+        cpu_vehicle, cpu_coord = cpu_shares(cfg, have)
+        if have is not None:
+            check_fits(cfg, (cpu_vehicle, cpu_coord), have)
+        log.info("CPU shares: %g per vehicle, %g for the coordinator", cpu_vehicle, cpu_coord)
         coordinator = None
         if cfg.algo != "individual":
-            coordinator = ray.remote(num_cpus=rc.num_cpus_coordinator, num_gpus=rc.num_gpus_coordinator,
+            coordinator = ray.remote(num_cpus=cpu_coord, num_gpus=rc.num_gpus_coordinator,
                                      max_concurrency=8)(CoordinatorWorker).remote(
                 cfg, start.policy, spaces[0], spaces[1], str(run_dir / "checkpoints" / "coordinator"))
-        actor_cls = ray.remote(num_cpus=rc.num_cpus_per_vehicle, num_gpus=rc.num_gpus_per_vehicle,
+        actor_cls = ray.remote(num_cpus=cpu_vehicle, num_gpus=rc.num_gpus_per_vehicle,
                                max_restarts=rc.max_restarts, max_task_retries=0)(VehicleWorker)
         start_ref = ray.put(start)  # one object for the whole fleet (policy, critic, experience)
         actors = {i: actor_cls.remote(i, cfg, start_ref, str(run_dir / "checkpoints" / f"vehicle_{i}"), coordinator)
