@@ -11,6 +11,7 @@ The run folder is Hydra's output folder (one per job under multirun).
 """
 from __future__ import annotations
 
+import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -20,10 +21,13 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from fleet_ray import conf as _conf
 from fleet_ray.config import RunConfig
 from fleet_ray.validation import ConfigError
 
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+# conf/ at the top of the repository, installed as the package fleet_ray.conf (pyproject.toml):
+# the same folder in an editable install, a copy inside site-packages from a wheel.
+CONF_DIR = str(Path(_conf.__file__).resolve().parent)
 SCHEMA_NAME = "run_schema"
 
 ConfigStore.instance().store(name=SCHEMA_NAME, node=RunConfig)
@@ -51,14 +55,29 @@ def main(cfg: DictConfig) -> dict:
     try:
         run_cfg = to_run_config(cfg)
     except ConfigError as exc:
+        _discard_if_only_hydra(Path(HydraConfig.get().runtime.output_dir))
         print(f"fleet-ray-train: invalid configuration: {exc}", file=sys.stderr)
         sys.exit(2)
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
         return _fleet_run()(run_cfg, run_dir)
-    except ConfigError as exc:  # inputs the fleet rejects (e.g. a non-fresh run folder)
+    except ConfigError as exc:  # inputs the fleet rejects (e.g. a non-fresh run folder, a bad route file)
+        _discard_if_only_hydra(run_dir)
         print(f"fleet-ray-train: {exc}", file=sys.stderr)
         sys.exit(2)
+
+
+HYDRA_ONLY = {".hydra"}  # what Hydra writes into a run folder before the job starts (with *.log)
+
+
+def _discard_if_only_hydra(run_dir: Path) -> None:
+    """Remove a run folder that holds nothing but what Hydra wrote for a job that was refused, so a
+    refused run leaves nothing behind; a folder with anything else in it (resume=true) is kept."""
+    if not run_dir.is_dir():
+        return
+    entries = list(run_dir.iterdir())
+    if all(p.name in HYDRA_ONLY or (p.is_file() and p.suffix == ".log") for p in entries):
+        shutil.rmtree(run_dir, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -111,7 +111,8 @@ def check_run_dir(run_dir: Path, scheme: str, scenario: str, fleet_size: int, nu
 # scenario -> (ray mode, fleet size, routes). The s1 and s3 evaluation routes are long (10,237 s
 # and 3,591 s), so their runs are cut to one route to keep the suite inside its time budget.
 SMOKE_RUNS = {"single_route": ("serial", 2, 2), "s1_diverse": ("serial", 2, 1),
-              "s2_suburban": ("local", 2, 2), "s3_adaptation": ("serial", 3, 1)}
+              "s2_suburban": ("local", 2, 2), "s3_adaptation": ("serial", 3, 1), "files": ("serial", 2, 1)}
+EXTRA = {"files": [f"scenario.route_files=[{REPO / 'examples' / 'routes'}]"]}  # the example telematics
 assert set(SMOKE_RUNS) == set(SCENARIOS)
 
 
@@ -124,7 +125,7 @@ def smoke_runs(tmp_path_factory):
     for scen, (ray_mode, size, routes) in SMOKE_RUNS.items():
         run_dir = root / "runs" / scen
         _train([f"scenario={scen}", f"ray={ray_mode}", f"fleet.size={size}", f"fleet.num_routes={routes}",
-                f"hydra.run.dir={run_dir}"], root, bc)
+                f"hydra.run.dir={run_dir}", *EXTRA.get(scen, [])], root, bc)
         runs[scen] = run_dir
     sweep = root / "sweep"
     _train(["-m", "ray=serial", "algo=individual", "fleet.size=1,2", f"hydra.sweep.dir={sweep}"], root, bc)

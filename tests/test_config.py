@@ -24,9 +24,14 @@ def _options(group: str) -> list[str]:
     return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
 
 
+EXAMPLE_ROUTE = CONF.parent / "examples" / "routes" / "delivery_loop.csv"
+
+
 def _compose(*overrides: str) -> RunConfig:
+    """The composed, typed config; scenario=files gets the example route file it needs."""
+    extra = [f"scenario.route_files=[{EXAMPLE_ROUTE}]"] if "scenario=files" in overrides else []
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return train.to_run_config(compose("config", overrides=list(overrides)))
+        return train.to_run_config(compose("config", overrides=[*overrides, *extra]))
 
 
 def test_groups_cover_the_schemes_scenarios_and_presets():

@@ -48,12 +48,12 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
     if has_ckpt and not cfg.resume:
         raise ConfigError(f"run_dir={str(run_dir)!r}: expected a fresh folder; it holds checkpoints of an earlier "
                           "run (pass resume=true to continue it)")
+    scenario = build_scenario(cfg.scenario, cfg.fleet.size)  # bad route files fail here, before anything is written
     run_dir.mkdir(parents=True, exist_ok=True)
     if cfg.ray.mode == "serial" or cfg.ray.mode == "local":
         torch.set_num_threads(cfg.agent.torch_threads)
     start = initial_policy(cfg)
     init, bc_report = start.policy, start.report
-    scenario = build_scenario(cfg.scenario, cfg.fleet.size)
     probe = PowertrainEnv(scenario.eval_route, cfg.env, randomize=False)
     spaces = (probe.observation_space, probe.action_space)
 

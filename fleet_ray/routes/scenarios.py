@@ -6,6 +6,7 @@
 | s1_diverse | 25 shipped real cycles (S1_CYCLES) | urban + suburban + highway representatives merged |
 | s2_suburban | n_synth_routes synthesised from the suburban representative | that representative |
 | s3_adaptation | vehicle i: n_synth_routes of type i % 3 (urban, suburban, highway) | composite 10/45/45 % |
+| files | the route files (or n_synth_routes synthesised from each) | eval_route_file, else the first file |
 
 A training route is a work shift of `route_length_s` seconds made by chaining cycles drawn at
 random from the vehicle's set; noise, driver and mass are randomised by the environment.
@@ -18,9 +19,10 @@ import numpy as np
 
 from fleet_ray.routes.config import ScenarioConfig
 from fleet_ray.routes.cycles import list_cycles, load_cycle
+from fleet_ray.routes.files import read_route_file
 from fleet_ray.routes.route import Route, concat_routes, cut_route
 from fleet_ray.routes.synthesis import synthesize_cycles
-from fleet_ray.validation import require
+from fleet_ray.validation import ConfigError, require
 
 # Representatives of the three route types (VECTO cycles for the 18 t class, inside 8-24 t).
 URBAN = "truck_urban_delivery_18t"
@@ -91,4 +93,13 @@ def build_scenario(cfg: ScenarioConfig, fleet_size: int) -> Scenario:
     if cfg.name == "s3_adaptation":
         sets = [synthesize_cycles(load_cycle(name), n_syn, seed + k) for k, name in enumerate(ROUTE_TYPES)]
         return Scenario(cfg.name, _s3_composite(), sets, [i % 3 for i in range(n_veh)], cfg.route_length_s)
+    if cfg.name == "files":
+        files = [read_route_file(p, cfg.speed_unit, cfg.max_gap_s) for p in cfg.route_files]
+        if not files:
+            raise ConfigError("scenario.route_files=[]: expected at least one route file or folder (scenario=files)")
+        eval_route = (read_route_file(cfg.eval_route_file, cfg.speed_unit, cfg.max_gap_s) if cfg.eval_route_file
+                      else files[0])
+        train = ([c for k, f in enumerate(files) for c in synthesize_cycles(f, n_syn, seed + k)] if cfg.synthesize
+                 else files)
+        return Scenario(cfg.name, eval_route, [train], [0] * n_veh, cfg.route_length_s)
     raise AssertionError(f"unhandled scenario {cfg.name!r}")  # ScenarioConfig validates the name
