@@ -32,3 +32,24 @@ def tb_tags(tb_dir: Path) -> set[str]:
         acc.Reload()
         tags |= set(acc.Tags()["scalars"])
     return tags
+
+
+def tb_hparams(tb_dir: Path) -> tuple[dict[str, object], set[str]]:
+    """(hyperparameters, metric tags) of the run's HParams-plugin session, read from the event files."""
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+    from tensorboard.plugins.hparams import metadata
+
+    hparams: dict[str, object] = {}
+    metrics: set[str] = set()
+    for events in Path(tb_dir).glob("events.out.tfevents.*"):
+        for event in EventFileLoader(str(events)).Load():
+            for value in event.summary.value:
+                if value.metadata.plugin_data.plugin_name != metadata.PLUGIN_NAME:
+                    continue
+                content = value.metadata.plugin_data.content
+                if value.tag == metadata.SESSION_START_INFO_TAG:
+                    for k, v in metadata.parse_session_start_info_plugin_data(content).hparams.items():
+                        hparams[k] = getattr(v, v.WhichOneof("kind"))
+                elif value.tag == metadata.EXPERIMENT_TAG:
+                    metrics |= {m.name.tag for m in metadata.parse_experiment_plugin_data(content).metric_infos}
+    return hparams, metrics

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -166,3 +167,43 @@ def test_report_on_real_run_outputs(smoke_runs, tmp_path):
     text = (out / "summary.md").read_text()
     assert all(f"({p})" in text for p in pngs)
     assert "group_update" in text
+
+
+@pytest.mark.slow
+def test_eval_of_a_smoke_run_writes_the_table_the_traces_and_the_figures(smoke_runs, tmp_path):
+    """fleet-ray-eval on a real run folder: every vehicle's policy and the group policy against the OEM."""
+    _, runs, _ = smoke_runs
+    example = REPO / "examples" / "routes" / "delivery_loop.csv"
+    for run_dir, extra, route in ((runs["s2_suburban"], [], "truck_regional_delivery_18t"),
+                                  (runs["files"], [f"route_file={example}"], "delivery_loop")):
+        out = tmp_path / run_dir.name
+        proc = subprocess.run([sys.executable, "-m", "fleet_ray.evaluation", str(run_dir), *extra, f"out={out}"],
+                              capture_output=True, text=True, timeout=240)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        table = pd.read_csv(out / "summary.csv")
+        assert list(table.controller) == ["oem", "vehicle_0", "vehicle_1", "group"]
+        assert table[["reward_per_step", "mpg", "accel_rmse", "shifts_per_km"]].notna().all().all()
+        assert (out / "summary.md").read_text().count("\n") == 6 and "| oem |" in proc.stdout
+        traces = pd.read_parquet(out / "traces.parquet")
+        assert set(traces.route) == {route} and set(traces.controller) == set(table.controller)
+        oem = traces[traces.controller == "oem"]
+        assert len(oem) > 100 and not table.set_index("controller").loc["oem", "collisions"]
+        assert np.allclose(oem.time_s.diff().dropna(), 1.0)
+        for name in ("vehicle_0", "vehicle_1", "group"):
+            assert (out / f"trace_{name}.png").stat().st_size > 20_000
+
+
+def test_eval_refuses_bad_arguments_naming_them(tmp_path, capsys):
+    from fleet_ray.evaluation import main
+
+    assert main([str(tmp_path)]) == 2
+    assert "expected a fleet_ray run folder" in capsys.readouterr().err
+    (tmp_path / ".hydra").mkdir()
+    (tmp_path / ".hydra" / "config.yaml").write_text("{}\n")
+    for argv, msg in (([str(tmp_path), "route=a", "route_file=b"], "both given"),
+                      ([str(tmp_path), "colour=red"], "argument 'colour=red': expected key=value"),
+                      ([str(tmp_path), "policy=best"], "policy='best': expected one of"),
+                      ([str(tmp_path), "route=nowhere_cycle"], "route='nowhere_cycle': expected a shipped cycle"),
+                      ([str(tmp_path), "route=car_wltc"], "no readable checkpoint (policy=all)")):
+        assert main(argv) == 2
+        assert msg in capsys.readouterr().err

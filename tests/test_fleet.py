@@ -11,7 +11,7 @@ from fleet_ray.fleet import run
 from fleet_ray.fleet.checkpoint import CheckpointDir, CheckpointError, load
 from fleet_ray.fleet.vehicle import Vehicle
 from fleet_ray.validation import ConfigError
-from fleet_config import tb_tags, tiny_config
+from fleet_config import tb_hparams, tb_tags, tiny_config
 
 
 # ----- checkpoints ----------------------------------------------------------------------
@@ -62,6 +62,11 @@ def test_serial_runner_each_scheme(algo, tmp_path, bc_cache):
     tags = tb_tags(tmp_path / "tb")
     for k in ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km"):
         assert f"vehicle_0/{k}" in tags and f"fleet/{k}_mean" in tags and f"fleet/{k}_max" in tags
+        assert f"final/{k}_mean" in tags  # the HParams plugin's metric, also a scalar
+    hparams, metric_tags = tb_hparams(tmp_path / "tb")  # the run as an HParams session
+    assert (hparams["algo"], hparams["fleet.size"], hparams["agent.hidden_sizes"]) == (algo, 2.0, "[32, 32]")
+    assert hparams["scenario.name"] == "single_route" and not any(k.startswith("ray.") for k in hparams)
+    assert {"final/reward_per_step_mean", "final/mpg_min", "final/shifts_per_km_max"} <= metric_tags
     if algo != "impala":  # local learning: one learner update per segment
         assert (t.kind == "learner_update").sum() == 2 * 2 * 2
         assert "vehicle_1/learner/update_time_s" in tags

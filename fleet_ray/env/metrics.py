@@ -21,11 +21,16 @@ def mpg(distance_km: float, fuel_g: float) -> float:
     return (distance_km / KM_PER_MILE) / gallons if gallons > 0 else 0.0
 
 
+TRACE_KEYS = ("lead_speed_mps", "speed_mps", "accel_mps2", "accel_des_mps2", "gear", "wheel_torque_nm",
+              "engine_speed_rpm", "engine_torque_nm", "fuel_rate_gps", "gap_m")
+
+
 def evaluate(policy: Callable[[np.ndarray], Any], route: Route | np.ndarray, config: EnvConfig | None = None,
-             mass_kg: float | None = None) -> dict[str, float]:
+             mass_kg: float | None = None, trace: dict[str, list] | None = None) -> dict[str, float]:
     """Run `policy(obs) -> env action` once, deterministically (randomize=False), and summarise it.
 
     mass_kg overrides config.eval_mass_kg. A collision ends the run early (collisions = 1).
+    With `trace` (a dict), each step's time, reward and TRACE_KEYS are appended to its lists.
     """
     env = PowertrainEnv(route, with_mass(config, mass_kg), randomize=False)
     obs, _ = env.reset(seed=0)
@@ -35,6 +40,10 @@ def evaluate(policy: Callable[[np.ndarray], Any], route: Route | np.ndarray, con
     done = False
     while not done:
         obs, reward, terminated, truncated, info = env.step(policy(obs))
+        if trace is not None:
+            for key, value in (("time_s", (steps + 1) * env.config.dt), ("reward", reward),
+                               *((k, info[k]) for k in TRACE_KEYS)):
+                trace.setdefault(key, []).append(float(value))
         total_reward += reward
         fuel += info["fuel_g"]
         dist += info["distance_m"]

@@ -16,7 +16,7 @@ import numpy as np
 from fleet_ray.config import RunConfig
 from fleet_ray.fleet.vehicle import SegmentOutput
 from fleet_ray.logging.writers import (FLEET_METRICS, METRIC_COLUMNS, TIMING_COLUMNS, ParquetTable,
-                                       TensorBoardLogger)
+                                       TensorBoardLogger, flat_hparams)
 
 _NAN = float("nan")
 
@@ -86,7 +86,6 @@ class RunOutputs:
             wall_clock_s=diag.get("wall_clock_s", time.time()))])
 
     def finish(self, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        self.tb.close()
         wall = time.time() - self.t0
         last: dict[int, dict] = {}
         for r in self.metrics.rows:
@@ -96,6 +95,9 @@ class RunOutputs:
         for k in FLEET_METRICS + ("collisions",):
             vals = np.array([float(r[k]) for r in last.values()]) if last else np.array([_NAN])
             final[k] = {"mean": float(np.mean(vals)), "min": float(np.min(vals)), "max": float(np.max(vals))}
+        self.tb.hparams(flat_hparams(self.cfg), {f"final/{k}_{stat}": v[stat] for k, v in final.items()
+                                                 for stat in ("mean", "min", "max")})
+        self.tb.close()
         summary = {
             "run_id": self.run_id, "scheme": self.cfg.algo, "scenario": self.cfg.scenario.name,
             "fleet_size": self.cfg.fleet.size, "seed": self.cfg.seed, "num_routes": self.cfg.fleet.num_routes,

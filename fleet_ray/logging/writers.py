@@ -4,6 +4,7 @@ Schemas are documented in docs/outputs.md. Writers live in the driver process on
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from pathlib import Path
@@ -111,6 +112,42 @@ class TensorBoardLogger:
         if math.isfinite(x):
             self.writer.add_scalar(tag, x, step)
 
+    def hparams(self, hparams: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
+        """The run as one session of TensorBoard's HParams plugin: its hyperparameters and final metrics,
+        in the run's own log folder, so `tensorboard --logdir <multirun folder>` compares a sweep's jobs.
+        Each metric is also a scalar under the same tag (the plugin reads its value from there)."""
+        from torch.utils.tensorboard.summary import hparams as hparams_summaries
+
+        finite = {k: float(v) for k, v in metrics.items() if math.isfinite(float(v))}
+        for summary in hparams_summaries(dict(hparams), finite):
+            self.writer.file_writer.add_summary(summary)
+        for k, v in finite.items():
+            self.writer.add_scalar(k, v)
+
     def close(self) -> None:
         self.writer.flush()
         self.writer.close()
+
+
+def flat_hparams(cfg: Any, skip: tuple[str, ...] = ("ray", "resume", "bc_cache_dir")) -> dict[str, Any]:
+    """The run config's leaves as HParams values: numbers, bools and strings as they are, lists as
+    their text; `skip` drops where the run ran from what it learned with."""
+    out: dict[str, Any] = {}
+
+    def walk(prefix: str, node: Any) -> None:
+        if dataclasses.is_dataclass(node):
+            for f in dataclasses.fields(node):
+                key = f"{prefix}{f.name}"
+                if key not in skip:
+                    walk(f"{key}.", getattr(node, f.name))
+            return
+        key = prefix[:-1]
+        if isinstance(node, (bool, int, float, str)):
+            out[key] = node
+        elif node is None:
+            out[key] = "null"
+        else:
+            out[key] = str(list(node) if isinstance(node, (list, tuple)) else node)
+
+    walk("", cfg)
+    return out

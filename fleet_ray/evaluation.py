@@ -1,0 +1,223 @@
+"""`fleet-ray-eval RUN_DIR [route=NAME | route_file=PATH] [policy=all|vehicles|group] [out=DIR]`.
+
+What a trained policy does on a route, against the OEM controller the fleet started from: each
+vehicle's policy (and the group or central policy, where the scheme has one) from its newest
+checkpoint, greedy, on a deterministic run of the route (the evaluation mass, no noise), next
+to the shipped OEM controller on the same run. Writes to OUT (default RUN_DIR/eval/<route>):
+
+- `summary.csv` and `summary.md`: reward/step, MPG, accel RMSE, shifts/km, fuel, distance per
+  controller (the table is printed too);
+- `traces.parquet`: one row per step per controller (lead and ego speed, acceleration and its
+  demand, gear, wheel and engine torque, engine speed, fuel rate, gap, reward);
+- `trace_<policy>.png`: lead and ego speed, gear, wheel torque and fuel rate over time, the policy
+  and the OEM controller overlaid.
+
+The route defaults to the run's evaluation route; `route=` names a shipped cycle
+(fleet_ray.routes.list_cycles), `route_file=` reads a CSV / Parquet telematics file
+(docs/routes.md; `speed_unit=` as for scenario=files).
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import pandas as pd
+
+from fleet_ray.validation import ConfigError
+
+KEYS = ("route", "route_file", "policy", "out", "speed_unit")
+POLICIES = ("all", "vehicles", "group")
+USAGE = ("usage: fleet-ray-eval RUN_DIR [route=NAME | route_file=PATH] [policy=all|vehicles|group] [out=DIR] "
+         "[speed_unit=km/h]")
+TABLE_COLUMNS = ("controller", "reward_per_step", "mpg", "accel_rmse", "shifts_per_km", "fuel_g", "distance_km",
+                 "collisions", "checkpoint")
+
+
+def parse_args(argv: Sequence[str]) -> tuple[Path, dict[str, str]]:
+    """RUN_DIR and the key=value options (each key once, from KEYS)."""
+    if not argv:
+        raise ConfigError(f"no RUN_DIR given\n{USAGE}")
+    run_dir, opts = Path(argv[0]), {}
+    for tok in argv[1:]:
+        key, sep, value = tok.lstrip("-").partition("=")
+        key = key.replace("-", "_")
+        if not sep or key not in KEYS:
+            raise ConfigError(f"argument {tok!r}: expected key=value with a key in {list(KEYS)}\n{USAGE}")
+        if key in opts:
+            raise ConfigError(f"argument {tok!r}: {key} given twice")
+        opts[key] = value
+    if "route" in opts and "route_file" in opts:
+        raise ConfigError("route= and route_file= both given: expected at most one")
+    if opts.get("policy", "all") not in POLICIES:
+        raise ConfigError(f"policy={opts['policy']!r}: expected one of {list(POLICIES)}")
+    if not (run_dir / ".hydra" / "config.yaml").is_file():
+        raise ConfigError(f"run_dir={str(run_dir)!r}: expected a fleet_ray run folder (with .hydra/config.yaml)")
+    return run_dir, opts
+
+
+def load_run_config(run_dir: Path, keep_scenario: bool = True):
+    """The RunConfig the run was trained with, from Hydra's record of it (.hydra/config.yaml).
+
+    keep_scenario=False replaces the scenario by the default one (its route files, if any, need not
+    be reachable when another route is evaluated)."""
+    from omegaconf import OmegaConf
+
+    from fleet_ray.config import RunConfig
+
+    raw = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
+    if not keep_scenario:
+        raw.scenario = {}
+    try:
+        return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(RunConfig), raw))
+    except ConfigError:
+        raise
+    except Exception as exc:  # a config the schema no longer accepts (older fleet_ray)
+        raise ConfigError(f"{run_dir / '.hydra' / 'config.yaml'}: not a config this fleet_ray reads ({exc})") from None
+
+
+def trained_policies(run_dir: Path, cfg, which: str = "all") -> dict[str, tuple[dict, str]]:
+    """name -> (policy weights, checkpoint path) from each owner's newest readable checkpoint."""
+    from fleet_ray.fleet.checkpoint import CheckpointDir
+
+    out: dict[str, tuple[dict, str]] = {}
+    root = run_dir / "checkpoints"
+    if which in ("all", "vehicles"):
+        for i in range(cfg.fleet.size):
+            ckpt = CheckpointDir(root / f"vehicle_{i}")
+            found = ckpt.load_latest()
+            if found is not None:
+                out[f"vehicle_{i}"] = (found[1]["learner"]["policy"], str(ckpt.paths()[-1]))
+    if which in ("all", "group") and cfg.algo != "individual":
+        ckpt = CheckpointDir(root / "coordinator")
+        found = ckpt.load_latest()
+        if found is not None:
+            learner = found[1]["learner"]
+            name = "group" if cfg.algo == "shared" else "central"
+            out[name] = (learner["net"] if "net" in learner else learner["learner"]["policy"], str(ckpt.paths()[-1]))
+    if not out:
+        raise ConfigError(f"run_dir={str(run_dir)!r}: no readable checkpoint (policy={which}) under {root} (has a "
+                          "route finished?)")
+    return out
+
+
+def _greedy(weights: dict, cfg, route) -> Callable[[np.ndarray], Any]:
+    from fleet_ray.agents.learner import MPOLearner
+    from fleet_ray.env import PowertrainEnv
+
+    probe = PowertrainEnv(route, cfg.env, randomize=False)
+    learner = MPOLearner(probe.observation_space, probe.action_space, cfg.agent)
+    learner.load_policy_weights(weights)
+    return lambda obs: learner.act(obs, greedy=True)[0]
+
+
+def resolve_route(cfg, opts: dict[str, str]):
+    from fleet_ray.routes import build_scenario, list_cycles, load_cycle, read_route_file
+
+    if "route_file" in opts:
+        return read_route_file(opts["route_file"], opts.get("speed_unit", ""), cfg.scenario.max_gap_s)
+    if "route" in opts:
+        names = list_cycles()
+        if opts["route"] not in names:
+            raise ConfigError(f"route={opts['route']!r}: expected a shipped cycle, one of {names} (or route_file=)")
+        return load_cycle(opts["route"])
+    return build_scenario(cfg.scenario, cfg.fleet.size).eval_route
+
+
+def evaluate_run(run_dir: Path, opts: dict[str, str]) -> tuple[pd.DataFrame, pd.DataFrame, Path]:
+    """(summary table, per-step traces, output folder) for the run's trained policies and the OEM."""
+    import torch
+
+    from fleet_ray.env import OEMController, evaluate
+
+    cfg = load_run_config(run_dir, keep_scenario=not ({"route", "route_file"} & set(opts)))
+    torch.set_num_threads(max(1, cfg.agent.torch_threads))
+    route = resolve_route(cfg, opts)
+    policies = trained_policies(run_dir, cfg, opts.get("policy", "all"))
+    controllers: dict[str, tuple[Callable, str]] = {"oem": (OEMController(cfg.env).act, "")}
+    controllers.update({name: (_greedy(w, cfg, route), path) for name, (w, path) in policies.items()})
+    rows, traces = [], []
+    for name, (act, path) in controllers.items():
+        trace: dict[str, list] = {}
+        metrics = evaluate(act, route, cfg.env, trace=trace)
+        rows.append({"controller": name, **{k: metrics[k] for k in TABLE_COLUMNS[1:-1]}, "checkpoint": path})
+        traces.append(pd.DataFrame(trace).assign(controller=name, step=lambda d: np.arange(len(d))))
+    table = pd.DataFrame(rows, columns=list(TABLE_COLUMNS))
+    out = Path(opts["out"]) if "out" in opts else run_dir / "eval" / route.name
+    return table, pd.concat(traces, ignore_index=True).assign(route=route.name), out
+
+
+def trace_figure(traces: pd.DataFrame, policy: str, path: Path) -> None:
+    """Lead and ego speed, gear, wheel torque and fuel rate over time: `policy` and the OEM overlaid."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    oem, pol = (traces[traces.controller == c] for c in ("oem", policy))
+    fig, ax = plt.subplots(4, 1, figsize=(12, 9), sharex=True)
+    ax[0].plot(oem.time_s, oem.lead_speed_mps * 3.6, color="0.6", lw=1.0, label="lead vehicle")
+    for d, label, style in ((oem, "OEM controller", dict(color="tab:orange", lw=1.0)),
+                            (pol, policy, dict(color="tab:blue", lw=1.0))):
+        ax[0].plot(d.time_s, d.speed_mps * 3.6, label=label, **style)
+        ax[1].step(d.time_s, d.gear, where="post", label=label, **style)
+        ax[2].plot(d.time_s, d.wheel_torque_nm / 1000.0, label=label, **style)
+        ax[3].plot(d.time_s, d.fuel_rate_gps, label=label, **style)
+    for a, ylabel in zip(ax, ("speed [km/h]", "gear", "wheel torque [kNm]", "fuel rate [g/s]")):
+        a.set_ylabel(ylabel)
+        a.grid(alpha=0.3)
+    ax[0].legend(loc="upper right", ncol=3, fontsize=8)
+    ax[-1].set_xlabel("time [s]")
+    route = traces.route.iloc[0]
+    ax[0].set_title(f"{policy} vs OEM controller on {route}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_outputs(table: pd.DataFrame, traces: pd.DataFrame, out: Path) -> list[Path]:
+    """summary.csv / summary.md, traces.parquet and one trace figure per learned controller, in `out`."""
+    out.mkdir(parents=True, exist_ok=True)
+    files = [out / "summary.csv", out / "summary.md", out / "traces.parquet"]
+    table.to_csv(files[0], index=False)
+    files[1].write_text(markdown_table(table) + "\n")
+    traces.to_parquet(files[2], index=False)
+    for name in table.controller:
+        if name != "oem":
+            path = out / f"trace_{name}.png"
+            trace_figure(traces, name, path)
+            files.append(path)
+    return files
+
+
+def markdown_table(table: pd.DataFrame) -> str:
+    head = "| controller | reward/step | MPG | accel RMSE [m/s²] | shifts/km | fuel [g] | distance [km] | collision |"
+    lines = [head, "|---|---:|---:|---:|---:|---:|---:|---|"]
+    for r in table.itertuples():
+        lines.append(f"| {r.controller} | {r.reward_per_step:.4f} | {r.mpg:.2f} | {r.accel_rmse:.3f} | "
+                     f"{r.shifts_per_km:.2f} | {r.fuel_g:.0f} | {r.distance_km:.2f} | "
+                     f"{'yes (run ended)' if r.collisions else 'no'} |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("-h", "--help"):
+        print(USAGE + "\n\n" + (__doc__ or ""))
+        return 0
+    try:
+        run_dir, opts = parse_args(argv)
+        table, traces, out = evaluate_run(run_dir, opts)
+        files = write_outputs(table, traces, out)
+    except ConfigError as exc:
+        print(f"fleet-ray-eval: {exc}", file=sys.stderr)
+        return 2
+    print(f"route {traces.route.iloc[0]} ({int((traces.controller == 'oem').sum())} s)")
+    print(markdown_table(table))
+    print(f"fleet-ray-eval: wrote {len(files)} files to {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
