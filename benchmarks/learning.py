@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -27,6 +26,7 @@ import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
 
+from fleet_ray.atomic import write_text_atomic
 from fleet_ray.env import OEMController, evaluate
 from fleet_ray.env.oem import SHIPPED, tuned_calibration
 from fleet_ray.fleet.coordinator import Coordinator
@@ -35,6 +35,7 @@ from fleet_ray.fleet.vehicle import Vehicle
 from fleet_ray.routes.synthesis import synthesize_cycles
 from fleet_ray.routes.scenarios import SUBURBAN
 from fleet_ray.routes.cycles import load_cycle
+from fleet_ray.schemes import scheme as scheme_of
 from fleet_ray.train import CONF_DIR, to_run_config
 
 METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
@@ -51,7 +52,7 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
     for v in vehicles:
         v.scenario.eval_route = eval_route
     coordinator = None
-    if cfg.algo != "individual":
+    if scheme_of(cfg.algo).has_coordinator:
         from fleet_ray.env import PowertrainEnv
         env = PowertrainEnv(eval_route, cfg.env, randomize=False)
         coordinator = Coordinator(cfg, init, env.observation_space, env.action_space)
@@ -143,10 +144,7 @@ def main() -> None:
             rows = run_fleet(cfg, eval_route, log)
             runs[key] = {"scheme": scheme, "seed": seed, "wall_s": round(time.perf_counter() - t0, 1), "routes": rows}
             if out_path:
-                out_path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = out_path.with_suffix(".tmp")
-                tmp.write_text(json.dumps(result))
-                os.replace(tmp, out_path)
+                write_text_atomic(out_path, json.dumps(result))
     print(json.dumps({k: v for k, v in result.items() if k != "runs"} | {
         "summary": {k: {m: r["routes"][-1][m] for m in METRICS} for k, r in runs.items()}}))
 

@@ -11,10 +11,10 @@ from typing import Optional
 from fleet_ray.agents.config import MPOConfig
 from fleet_ray.env.config import EnvConfig, RewardWeights
 from fleet_ray.routes.config import SCENARIOS, ScenarioConfig
+from fleet_ray.schemes import SCHEMES
 from fleet_ray.sharing.config import SharingConfig
 from fleet_ray.validation import ConfigError, require, require_positive
 
-SCHEMES = ("individual", "shared", "impala", "modified_impala")
 
 __all__ = [
     "SCHEMES", "SCENARIOS", "ConfigError", "EnvConfig", "RewardWeights", "ScenarioConfig", "MPOConfig",

@@ -22,7 +22,7 @@ and, on the coordinator, whenever contributions have arrived:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Protocol
+from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 import torch
@@ -66,6 +66,49 @@ class AgentContribution:
     states: np.ndarray  # B states sampled at random from its replay buffer, [B, obs_dim]
     group_version_used: int = -1  # the group policy version its last update regularised towards
     meta: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class SegmentOutput:
+    """What one segment of a route produced; `contribution` / `experience` go to the coordinator."""
+
+    vehicle_id: int
+    steps: int
+    route_done: bool
+    contribution: AgentContribution | None = None
+    experience: dict[str, np.ndarray] | None = None
+    learner: dict[str, float] = field(default_factory=dict)
+    sim_cpu_s: float = 0.0
+    learn_cpu_s: float = 0.0
+    bytes_sent: int = 0
+
+
+class Exchange(Protocol):
+    """How a vehicle reaches the coordinator (in process, or a Ray actor handle)."""
+
+    def latest(self) -> GroupPolicy | None: ...
+
+    def latest_version(self) -> int: ...
+
+    def submit(self, out: SegmentOutput) -> None: ...
+
+
+class CoordinatorLearner(Protocol):
+    """What the coordinator's learner offers, whatever the scheme (fleet_ray/schemes.py): the group
+    policy's distillation (shared) or the central MPO learner (impala, modified_impala)."""
+
+    update_kind: str  # the `kind` of its rows in timings.parquet
+
+    def published(self) -> GroupPolicy:
+        """The policy the vehicles get now, stamped with its version."""
+
+    def update(self, contributions: Sequence[AgentContribution],
+               experience: Sequence[Mapping[str, np.ndarray]]) -> tuple[GroupPolicy, dict[str, float]]:
+        """One update with what has arrived; the new published policy and diagnostics."""
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None: ...
 
 
 def state_dict_nbytes(state: Mapping[str, torch.Tensor]) -> int:

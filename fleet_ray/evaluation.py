@@ -80,6 +80,7 @@ def load_run_config(run_dir: Path, keep_scenario: bool = True):
 def trained_policies(run_dir: Path, cfg, which: str = "all") -> dict[str, tuple[dict, str]]:
     """name -> (policy weights, checkpoint path) from each owner's newest readable checkpoint."""
     from fleet_ray.fleet.checkpoint import CheckpointDir
+    from fleet_ray.schemes import scheme
 
     out: dict[str, tuple[dict, str]] = {}
     root = run_dir / "checkpoints"
@@ -89,13 +90,13 @@ def trained_policies(run_dir: Path, cfg, which: str = "all") -> dict[str, tuple[
             found = ckpt.load_latest()
             if found is not None:
                 out[f"vehicle_{i}"] = (found[1]["learner"]["policy"], str(ckpt.paths()[-1]))
-    if which in ("all", "group") and cfg.algo != "individual":
+    published = scheme(cfg.algo)
+    if which in ("all", "group") and published.has_coordinator:
         ckpt = CheckpointDir(root / "coordinator")
         found = ckpt.load_latest()
         if found is not None:
             learner = found[1]["learner"]
-            name = "group" if cfg.algo == "shared" else "central"
-            out[name] = (learner["net"] if "net" in learner else learner["learner"]["policy"], str(ckpt.paths()[-1]))
+            out[published.published_name] = (learner["net"] if "net" in learner else learner["learner"]["policy"], str(ckpt.paths()[-1]))
     if not out:
         raise ConfigError(f"run_dir={str(run_dir)!r}: no readable checkpoint (policy={which}) under {root} (has a "
                           "route finished?)")

@@ -76,11 +76,13 @@ def test_mpo_from_the_clone_does_not_degrade_it_badly(oem_clone):
             assert learner.update()["skipped_steps"] == 0
     after = evaluate(lambda o: learner.act(o, greedy=True)[0], route, EnvConfig())
     assert after["collisions"] == 0
-    assert after["reward_per_step"] > report["clone_reward_per_step"] - 0.1, (after, report)
-    # the check can fail: an untrained policy is far below (reward per step around -0.5)
+    # measured: -0.2956 after against the clone's -0.2954
+    assert after["reward_per_step"] > report["clone_reward_per_step"] - 0.03, (after, report)
+    # the check can fail: an untrained policy is well below (-0.370; with the masked gear actions it no
+    # longer falls to -0.5, so the margin is 0.03, not 0.1)
     fresh = MPOLearner(env.observation_space, env.action_space, cfg, seed=0)
     assert evaluate(lambda o: fresh.act(o, greedy=True)[0], route, EnvConfig())["reward_per_step"] < \
-        report["clone_reward_per_step"] - 0.1
+        report["clone_reward_per_step"] - 0.03
 
 
 

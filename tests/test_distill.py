@@ -6,8 +6,8 @@ import pytest
 import torch
 from torch.distributions import Categorical, Normal, kl_divergence
 
-from fleet_ray.sharing.distill import (advantage_weights, categorical_cross_entropy, categorical_kl,
-                                       gaussian_cross_entropy, gaussian_kl, group_regression_loss, state_value)
+from fleet_ray.sharing.distill import (advantage_weights, categorical_cross_entropy, gaussian_cross_entropy,
+                                       group_regression_loss, state_value)
 
 
 def test_categorical_cross_entropy_uses_the_full_distribution():
@@ -38,13 +38,6 @@ def test_gaussian_cross_entropy_closed_form():
     # an absent continuous part contributes nothing
     e = torch.zeros(4, 0)
     assert torch.equal(gaussian_cross_entropy(e, e, e, e), torch.zeros(4))
-
-
-def test_kls_match_torch_distributions():
-    lp, lq = torch.tensor([[0.1, 2.0, -1.0]]), torch.tensor([[1.0, 0.0, 0.5]])
-    assert categorical_kl(lp, lq).item() == pytest.approx(kl_divergence(Categorical(logits=lp), Categorical(logits=lq)).item(), rel=1e-5)
-    mp, sp, mq, sq = (torch.tensor([[v]]) for v in (0.2, 0.3, -0.1, 0.6))
-    assert gaussian_kl(mp, sp, mq, sq).item() == pytest.approx(kl_divergence(Normal(mp, sp), Normal(mq, sq)).item(), rel=1e-5)
 
 
 def test_state_value_is_the_mean_over_sampled_actions_and_cannot_overflow():

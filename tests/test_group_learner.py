@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet
+from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet, one_hot
 from fleet_ray.core import AgentContribution, state_dict_nbytes
 from fleet_ray.sharing import GroupPolicyLearner, SharingConfig
-from fleet_ray.sharing.batched import evaluate_agents, onehot, sample_value_actions, stack_state_dicts
+from fleet_ray.sharing.batched import evaluate_agents, sample_value_actions, stack_state_dicts
 from fleet_ray.validation import ConfigError
 
 OBS = gym.spaces.Box(np.array([0, -3, -3, 1, -3, 1], np.float32), np.array([30, 3, 3, 10, 3, 10], np.float32))
@@ -85,8 +85,8 @@ def test_batched_agents_equal_the_per_agent_loop(mode):
         a_cont, a_disc = sample_value_actions(SPEC, mode, m, mean, std, logits, torch.Generator().manual_seed(3))
         for i, (c, q) in enumerate(zip(cs, crits)):
             s = torch.as_tensor(c.states)
-            q_g = q(s, mean[i], onehot(logits[i].argmax(-1), 3))
-            v = torch.stack([q(s, a_cont[j, i], onehot(a_disc[j, i], 3)) for j in range(m)]).mean(0)
+            q_g = q(s, mean[i], one_hot(logits[i].argmax(-1), 3))
+            v = torch.stack([q(s, a_cont[j, i], one_hot(a_disc[j, i], 3)) for j in range(m)]).mean(0)
             assert torch.allclose(got.mean[i], mean[i], atol=1e-5) and torch.allclose(got.std[i], std[i], atol=1e-5)
             assert torch.allclose(got.logits[i], logits[i], atol=1e-5)
             assert torch.allclose(got.q_greedy[i], q_g, atol=1e-5) and torch.allclose(got.v[i], v, atol=1e-5)
@@ -138,7 +138,7 @@ def test_update_reports_times_bytes_and_versions():
                                                                  num_action_samples=4))
     g1, d = learner.update(cs)
     g2, _ = learner.update(cs)
-    assert (g1.version, g2.version, learner.group_policy().version) == (1, 2, 2)
+    assert (g1.version, g2.version, learner.published().version) == (1, 2, 2)
     for k in ("t_batch_sampling_s", "t_agent_targets_s", "t_advantage_weights_s", "t_loss_s", "t_backward_s",
               "t_optimizer_step_s", "t_total_s"):
         assert 0.0 <= d[k] <= d["t_total_s"]
@@ -170,7 +170,7 @@ def test_initial_weights_are_the_published_version_zero():
     hidden = [16]
     w = constant_policy(hidden, 0.1, 0.5, [0.0, 0.0, 0.0])
     learner = GroupPolicyLearner(OBS, ACT, hidden, SharingConfig(), initial_weights=w)
-    g = learner.group_policy()
+    g = learner.published()
     assert g.version == 0 and all(torch.equal(g.weights[k], w[k]) for k in w)
 
 

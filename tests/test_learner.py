@@ -109,7 +109,8 @@ def test_non_finite_reward_skips_only_the_critic_step():
     diag = learner.update()
     after = learner.state_dict()
     assert diag["skipped_steps"] == 3
-    assert_same(before["critic"], after["critic"]) and assert_same(before["target_critic"], after["target_critic"])
+    assert_same(before["critic"], after["critic"])
+    assert_same(before["target_critic"], after["target_critic"])
     assert not torch.equal(before["policy"]["torso.0.weight"], after["policy"]["torso.0.weight"])
 
 

@@ -26,24 +26,23 @@ def trajectory(n: int, seed: int) -> dict[str, np.ndarray]:
 def test_pooled_experience_versions_and_checkpoint():
     init = MPOLearner(OBS, ACT, MPOConfig(**CFG), seed=7).policy_weights()
     central = CentralLearner(OBS, ACT, MPOConfig(**CFG), seed=0, initial_weights=init)
-    p0 = central.policy()
+    p0 = central.published()
     assert p0.version == 0 and all(torch.equal(p0.weights[k], init[k]) for k in init)
     central.ingest(trajectory(20, 1))
-    assert central.update()["skipped_update"] == 1.0 and central.version == 0  # below min_replay_size
-    for vehicle in range(3):  # every vehicle's trajectory lands in the one pool
-        central.ingest(trajectory(20, 10 + vehicle))
-    assert central.learner.num_transitions == 80
-    d = central.update()
+    assert central.update()[1]["skipped_update"] == 1.0 and central.version == 0  # below min_replay_size
+    # every vehicle's trajectory lands in the one pool (update ingests what arrived, then learns)
+    policy, d = central.update([], [trajectory(20, 10 + vehicle) for vehicle in range(3)])
+    assert central.learner.num_transitions == 80 and policy.version == 1
     assert d["bytes_received"] == 3 * sum(v.nbytes for v in trajectory(20, 0).values())
-    assert d["skipped_update"] == 0.0 and d["policy_version"] == 1.0 and central.policy().version == 1
-    assert any(not torch.equal(central.policy().weights[k], init[k]) for k in init)
+    assert d["skipped_update"] == 0.0 and d["policy_version"] == 1.0 and central.published().version == 1
+    assert any(not torch.equal(central.published().weights[k], init[k]) for k in init)
     buf = io.BytesIO()
     torch.save(central.state_dict(), buf)
     buf.seek(0)
     other = CentralLearner(OBS, ACT, MPOConfig(**CFG), seed=3)
     other.load_state_dict(torch.load(buf, weights_only=True))
     assert other.version == 1 and other.learner.num_transitions == 80
-    a, b = central.update(), other.update()
+    a, b = central.update()[1], other.update()[1]
     assert a["policy_version"] == b["policy_version"] == 2.0
-    pa, pb = central.policy().weights, other.policy().weights
+    pa, pb = central.published().weights, other.published().weights
     assert all(torch.allclose(pa[k], pb[k]) for k in pa)

@@ -205,11 +205,11 @@ def warm_critic(weights: dict[str, torch.Tensor], cfg: MPOConfig, make_env: Call
             {f"critic_warmup_{k}": float(v) for k, v in diag.items() if k in ("critic_loss", "q_mean", "target_mean")})
 
 
-def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | Path | None,
-                     num_steps: int = 40_000, epochs: int = 20, eval_route: str = "truck_regional_delivery_18t"
-                     ) -> StartingPoint:
+def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | Path | None, *,
+                     num_steps: int, epochs: int, eval_route: str = "truck_regional_delivery_18t") -> StartingPoint:
     """Clone fleet_ray.env.OEMController (its shipped calibration) on the shipped truck cycles
     (randomised episodes) and warm a critic up on the clone's own rollouts; cached on disk.
+    `num_steps` and `epochs` have no defaults here: the run's are RunConfig.bc_steps / bc_epochs.
 
     Returns a StartingPoint: the policy, the critic (warmed up over cfg.bc_critic_steps, with the
     environment's afterstate block configured; untrained when bc_critic_steps = 0), the clone's

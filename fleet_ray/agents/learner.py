@@ -22,10 +22,11 @@ from torch.nn import functional as F
 
 from fleet_ray.agents import mpo
 from fleet_ray.agents.config import MPOConfig
-from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet, set_obs_normalisation
-from fleet_ray.agents.replay import ReplayBuffer, _rng_state_in, _rng_state_out
+from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet, one_hot, set_obs_normalisation
+from fleet_ray.agents.replay import ReplayBuffer, rng_state_in, rng_state_out
 from fleet_ray.agents.retrace import retrace_targets
 from fleet_ray.core import GroupPolicy
+from fleet_ray.timing import lap
 from fleet_ray.validation import ConfigError, require
 
 
@@ -34,13 +35,6 @@ def resolve_device(name: str) -> torch.device:
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(f"agent.device={name!r}: expected 'cpu' (CUDA is not available on this machine)")
     return torch.device(name)
-
-
-def one_hot(a: torch.Tensor, k: int) -> torch.Tensor:
-    """One-hot float encoding; an empty last axis when the action has no discrete part."""
-    if k == 0:
-        return a.new_zeros(a.shape + (0,), dtype=torch.float32)
-    return F.one_hot(a, k).float()
 
 
 def policy_log_prob(mean: torch.Tensor, std: torch.Tensor, logits: torch.Tensor, a_cont: torch.Tensor,
@@ -178,13 +172,7 @@ class MPOLearner:
         return out
 
     def _tick(self, phase: str, t0: float) -> float:
-        if self.profile is None:
-            return t0
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
-        now = time.perf_counter()
-        self.profile[phase] = self.profile.get(phase, 0.0) + now - t0
-        return now
+        return t0 if self.profile is None else lap(self.profile, phase, t0, self.device)
 
     def _learn_batch(self, group: PolicyNet | None, policy_step: bool = True) -> dict[str, torch.Tensor]:
         cfg, dev, K = self.cfg, self.device, self.spec.n_disc
@@ -358,7 +346,7 @@ class MPOLearner:
             "policy_opt": self.policy_opt.state_dict(), "dual_opt": self.dual_opt.state_dict(),
             "anchor": None if self.anchor_net is None else self.anchor_net.state_dict(),
             "counters": dict(self.counters), "gen": self.gen.get_state(),
-            "act_rng": _rng_state_out(self.act_rng)})
+            "act_rng": rng_state_out(self.act_rng)})
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         for name in ("policy", "target_policy", "critic", "target_critic", "duals"):
@@ -370,7 +358,7 @@ class MPOLearner:
         self.set_anchor(state.get("anchor"))
         self.counters = {k: int(v) for k, v in state["counters"].items()}
         self.gen.set_state(state["gen"])
-        self.act_rng.bit_generator.state = _rng_state_in(state["act_rng"])
+        self.act_rng.bit_generator.state = rng_state_in(state["act_rng"])
 
 
 def _polyak(target: nn.Module, online: nn.Module, rate: float) -> None:

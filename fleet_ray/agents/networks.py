@@ -98,6 +98,14 @@ def obs_normalisation(states: np.ndarray, min_half: float = 1e-2) -> tuple[torch
             torch.as_tensor(np.maximum(x.std(0), min_half), dtype=torch.float32))
 
 
+def register_obs_normalisation(net: nn.Module, obs_space: gym.spaces.Box) -> None:
+    """The buffers obs_centre / obs_half of a PolicyNet or CriticNet, from the observation bounds (a
+    learner overwrites them with set_obs_normalisation; they travel with the weights)."""
+    centre, half = _obs_scaler(obs_space)
+    net.register_buffer("obs_centre", centre)
+    net.register_buffer("obs_half", half)
+
+
 def set_obs_normalisation(net: nn.Module, centre: torch.Tensor, half: torch.Tensor) -> None:
     """Overwrite a PolicyNet's / CriticNet's observation normalisation buffers (in place)."""
     with torch.no_grad():
@@ -113,6 +121,14 @@ def set_action_mask_index(net: nn.Module, index: tuple[int, ...] | torch.Tensor)
     buffer, so it travels with the weights like the observation normalisation."""
     with torch.no_grad():
         net.disc_mask_index.copy_(torch.as_tensor(index, dtype=torch.long))
+
+
+def one_hot(a: torch.Tensor, k: int) -> torch.Tensor:
+    """One-hot float encoding of a discrete action (the critic's input); an empty last axis when the
+    action has no discrete part (k = 0)."""
+    if k == 0:
+        return a.new_zeros(a.shape + (0,), dtype=torch.float32)
+    return nn.functional.one_hot(a, k).float()
 
 
 def mlp(in_dim: int, hidden: list[int]) -> nn.Sequential:
@@ -131,9 +147,7 @@ class PolicyNet(nn.Module):
     def __init__(self, obs_space: gym.spaces.Box, spec: ActionSpec, hidden: list[int]):
         super().__init__()
         self.spec = spec
-        centre, half = _obs_scaler(obs_space)
-        self.register_buffer("obs_centre", centre)
-        self.register_buffer("obs_half", half)
+        register_obs_normalisation(self, obs_space)
         self.torso = mlp(int(np.prod(obs_space.shape)), list(hidden))
         width = hidden[-1]
         # An absent action part has no head; its outputs are empty tensors.
@@ -184,9 +198,7 @@ class CriticNet(nn.Module):
     def __init__(self, obs_space: gym.spaces.Box, spec: ActionSpec, hidden: list[int]):
         super().__init__()
         self.spec = spec
-        centre, half = _obs_scaler(obs_space)
-        self.register_buffer("obs_centre", centre)
-        self.register_buffer("obs_half", half)
+        register_obs_normalisation(self, obs_space)
         self.register_buffer("afterstate_index", torch.full((AFTERSTATE_FEATURES, spec.n_disc), -1, dtype=torch.long))
         self.register_buffer("afterstate_offset", torch.zeros((AFTERSTATE_FEATURES, spec.n_disc)))
         self.torso = mlp(int(np.prod(obs_space.shape)) + spec.n_cont + spec.n_disc + AFTERSTATE_FEATURES, list(hidden))

@@ -18,7 +18,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from fleet_ray.agents.learner import MPOLearner, one_hot
+from fleet_ray.agents.learner import MPOLearner
+from fleet_ray.agents.networks import one_hot
 
 
 @dataclass

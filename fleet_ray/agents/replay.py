@@ -106,7 +106,7 @@ class ReplayBuffer:
         state: dict[str, Any] = {k: torch.from_numpy(v[order].copy()) for k, v in self.data.items()}
         state["brk"] = torch.from_numpy(self.brk[order].copy())
         state.update(capacity=self.capacity, total=self.total, size=n,
-                     rng=_rng_state_out(self.rng))
+                     rng=rng_state_out(self.rng))
         return state
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -119,15 +119,17 @@ class ReplayBuffer:
         self.brk[:] = False
         self.brk[idx] = state["brk"].numpy()
         self.size, self.total = n, total
-        self.rng.bit_generator.state = _rng_state_in(state["rng"])
+        self.rng.bit_generator.state = rng_state_in(state["rng"])
 
 
-def _rng_state_out(rng: np.random.Generator) -> dict[str, Any]:
+def rng_state_out(rng: np.random.Generator) -> dict[str, Any]:
+    """A PCG64 generator's state as strings and ints only (loadable with torch.load(weights_only=True))."""
     s = rng.bit_generator.state
     return {"bit_generator": s["bit_generator"], "state": str(s["state"]["state"]),
             "inc": str(s["state"]["inc"]), "has_uint32": int(s["has_uint32"]), "uinteger": int(s["uinteger"])}
 
 
-def _rng_state_in(s: Mapping[str, Any]) -> dict[str, Any]:
+def rng_state_in(s: Mapping[str, Any]) -> dict[str, Any]:
+    """The bit-generator state dict back from rng_state_out's form."""
     return {"bit_generator": s["bit_generator"], "state": {"state": int(s["state"]), "inc": int(s["inc"])},
             "has_uint32": int(s["has_uint32"]), "uinteger": int(s["uinteger"])}

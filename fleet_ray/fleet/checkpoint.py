@@ -8,13 +8,13 @@ the newest is truncated or corrupt, and says so.
 from __future__ import annotations
 
 import logging
-import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from fleet_ray.atomic import write_atomic
 
 log = logging.getLogger(__name__)
 _NAME = re.compile(r"^ckpt_(\d{6})\.pt$")
@@ -26,18 +26,7 @@ class CheckpointError(RuntimeError):
 
 def save_atomic(obj: dict[str, Any], path: Path) -> None:
     """Write obj to path so that a reader sees either the old file or the whole new one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, lambda f: torch.save(obj, f))
 
 
 def load(path: Path) -> dict[str, Any]:

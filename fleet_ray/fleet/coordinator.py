@@ -1,9 +1,10 @@
 """The fleet coordinator (paper Sec. 3.3, right column; Fig. central_framework).
 
-`shared`: keeps the latest contribution (pi_i, Q_i, sampled states) of every vehicle and
-distils the group policy from whatever has arrived. `impala` / `modified_impala`: one
-central MPO learner trained on the pooled experience. `individual`: no coordinator.
-A plain class; fleet_ray/fleet/ray_runner.py wraps it in `ray.remote`.
+It keeps the latest contribution (pi_i, Q_i, sampled states) of every vehicle and the experience
+that has arrived, and updates its scheme's learner (fleet_ray/schemes.py) with them: the group
+policy's distillation (shared) or one central MPO learner on the pooled experience (impala,
+modified_impala). Schemes without a coordinator (individual) have none. A plain class;
+fleet_ray/fleet/ray_runner.py wraps it in `ray.remote`.
 """
 from __future__ import annotations
 
@@ -15,34 +16,24 @@ import gymnasium as gym
 import torch
 
 from fleet_ray.config import RunConfig
-from fleet_ray.core import AgentContribution, GroupPolicy, state_dict_nbytes
-from fleet_ray.fleet.vehicle import SegmentOutput
-from fleet_ray.sharing import GroupPolicyLearner
-from fleet_ray.sharing.impala import CentralLearner
+from fleet_ray.core import AgentContribution, CoordinatorLearner, GroupPolicy, SegmentOutput, state_dict_nbytes
+from fleet_ray.schemes import scheme
 
 
 class Coordinator:
     def __init__(self, cfg: RunConfig, init_policy: dict[str, torch.Tensor], obs_space: gym.spaces.Box,
                  action_space: gym.Space):
         self.cfg = cfg
-        self.scheme = cfg.algo
+        self.scheme = scheme(cfg.algo)
+        if self.scheme.coordinator is None:
+            raise ValueError(f"algo={cfg.algo!r} has no coordinator")
         self._lock = threading.Lock()
         self._contributions: dict[int, AgentContribution] = {}
         self._new = 0  # contributions / experience chunks since the last update
-        self._experience: list[dict] = []  # ingested by update(), never concurrently with learning
+        self._experience: list[dict] = []  # handed to the learner by update(), never concurrently with learning
         self.updates = 0
-        if self.scheme == "shared":
-            self.learner: Any = GroupPolicyLearner(obs_space, action_space, list(cfg.agent.hidden_sizes),
-                                                   cfg.sharing, seed=cfg.seed, initial_weights=init_policy)
-        elif self.scheme in ("impala", "modified_impala"):
-            self.learner = CentralLearner(obs_space, action_space, cfg.agent, seed=cfg.seed,
-                                          initial_weights=init_policy)
-        else:
-            raise ValueError(f"algo={self.scheme!r} has no coordinator")
-        self._published = self._policy()
-
-    def _policy(self) -> GroupPolicy:
-        return self.learner.group_policy() if self.scheme == "shared" else self.learner.policy()
+        self.learner: CoordinatorLearner = self.scheme.coordinator(cfg, init_policy, obs_space, action_space)
+        self._published = self.learner.published()
 
     # ----- exchange -------------------------------------------------------------------------
     def submit(self, out: SegmentOutput) -> None:
@@ -74,16 +65,12 @@ class Coordinator:
             experience, self._experience = self._experience, []
         t0, wall = time.perf_counter(), time.time()
         c0 = time.process_time()
-        if self.scheme == "shared":
-            policy, diag = self.learner.update(contributions)
+        policy, diag = self.learner.update(contributions, experience)
+        diag = dict(diag, kind=self.learner.update_kind,
+                    n_agents=len(contributions) if self.scheme.sends_contribution else self.cfg.fleet.size)
+        if self.scheme.sends_contribution:
             lags = [policy.version - 1 - c.group_version_used for c in contributions if c.group_version_used >= 0]
-            diag = dict(diag, kind="group_update", n_agents=len(contributions),
-                        mean_policy_lag=float(sum(lags) / len(lags)) if lags else 0.0)
-        else:
-            for batch in experience:
-                self.learner.ingest(batch)
-            diag = dict(self.learner.update(), kind="central_update", n_agents=self.cfg.fleet.size)
-            policy = self.learner.policy()
+            diag["mean_policy_lag"] = float(sum(lags) / len(lags)) if lags else 0.0
         diag.setdefault("t_total_s", time.perf_counter() - t0)
         diag["bytes_sent"] = state_dict_nbytes(policy.weights)
         diag["cpu_s"] = time.process_time() - c0
@@ -100,4 +87,4 @@ class Coordinator:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.learner.load_state_dict(state["learner"])
         self.updates = int(state["updates"])
-        self._published = self._policy()
+        self._published = self.learner.published()

@@ -6,15 +6,15 @@ row, so the tables never hold duplicates.
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from fleet_ray.atomic import write_text_atomic
 from fleet_ray.config import RunConfig
-from fleet_ray.fleet.vehicle import SegmentOutput
+from fleet_ray.core import SegmentOutput
 from fleet_ray.logging.writers import (FLEET_METRICS, METRIC_COLUMNS, TIMING_COLUMNS, ParquetTable,
                                        TensorBoardLogger, flat_hparams)
 
@@ -105,9 +105,7 @@ class RunOutputs:
             "busy_cpu_s": self.busy_cpu_s, "bytes_moved": self.bytes_moved,
         }
         summary.update(extra or {})
-        tmp = self.run_dir / ".summary.json.tmp"
-        tmp.write_text(json.dumps(summary, indent=2, sort_keys=True))
-        os.replace(tmp, self.run_dir / "summary.json")
+        write_text_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2, sort_keys=True))
         return summary
 
 

@@ -18,11 +18,14 @@ import ray
 import torch
 from ray.exceptions import ActorUnavailableError, RayActorError
 
+from fleet_ray.atomic import write_text_atomic
 from fleet_ray.config import RayConfig, RunConfig
 from fleet_ray.core import GroupPolicy
 from fleet_ray.fleet.checkpoint import CheckpointDir
 from fleet_ray.fleet.coordinator import Coordinator
-from fleet_ray.fleet.vehicle import SegmentOutput, Vehicle
+from fleet_ray.core import SegmentOutput
+from fleet_ray.fleet.vehicle import Vehicle
+from fleet_ray.schemes import scheme
 from fleet_ray.validation import ConfigError
 
 log = logging.getLogger(__name__)
@@ -75,9 +78,7 @@ class VehicleWorker:
         self.exchange = _RayExchange(coordinator)
         # Which process holds this vehicle now (operators, and the crash-recovery test, read it).
         pid_file = Path(checkpoint_dir) / "actor.pid"
-        pid_file.parent.mkdir(parents=True, exist_ok=True)
-        pid_file.with_suffix(".tmp").write_text(str(self.vehicle.pid()))
-        pid_file.with_suffix(".tmp").replace(pid_file)
+        write_text_atomic(pid_file, str(self.vehicle.pid()))
 
     def routes_done(self) -> int:
         return self.vehicle.routes_done
@@ -160,7 +161,7 @@ def cpu_shares(cfg: RunConfig, have_cpus: float | None) -> tuple[float, float]:
     A cluster may autoscale, so there (have_cpus None) the default is not scaled down.
     """
     rc = cfg.ray
-    has_coord = cfg.algo != "individual"
+    has_coord = scheme(cfg.algo).has_coordinator
     vehicle, coord = rc.num_cpus_per_vehicle, rc.num_cpus_coordinator
     if vehicle is not None and coord is not None:
         return float(vehicle), float(coord)
@@ -180,7 +181,7 @@ def check_fits(cfg: RunConfig, shares: tuple[float, float], have_cpus: float) ->
     """Refuse, before creating actors, a local fleet whose CPU shares exceed the runtime's CPUs
     (Ray would wait forever for the actor that does not fit), or leave an automatic share at 0."""
     vehicle, coord = shares
-    coordinator = coord if cfg.algo != "individual" else 0.0
+    coordinator = coord if scheme(cfg.algo).has_coordinator else 0.0
     need = vehicle * cfg.fleet.size + coordinator
     if need <= have_cpus + 1e-9 and vehicle > 0.0:
         return
@@ -208,7 +209,7 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
             check_fits(cfg, (cpu_vehicle, cpu_coord), have)
         log.info("CPU shares: %g per vehicle, %g for the coordinator", cpu_vehicle, cpu_coord)
         coordinator = None
-        if cfg.algo != "individual":
+        if scheme(cfg.algo).has_coordinator:
             coordinator = ray.remote(num_cpus=cpu_coord, num_gpus=rc.num_gpus_coordinator,
                                      max_concurrency=8)(CoordinatorWorker).remote(
                 cfg, start.policy, spaces[0], spaces[1], str(run_dir / "checkpoints" / "coordinator"))

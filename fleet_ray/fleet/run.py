@@ -18,6 +18,7 @@ from fleet_ray.fleet.outputs import RunOutputs, summary_table
 from fleet_ray.fleet.serial import run_serial
 from fleet_ray.fleet.vehicle import Vehicle
 from fleet_ray.routes import build_scenario
+from fleet_ray.schemes import scheme
 from fleet_ray.validation import ConfigError
 
 log = logging.getLogger(__name__)
@@ -75,7 +76,7 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
             vehicles = [Vehicle(i, cfg, start, ckpt_root / f"vehicle_{i}") for i in range(cfg.fleet.size)]
             coordinator = None
             coord_ckpt = CheckpointDir(ckpt_root / "coordinator")
-            if cfg.algo != "individual":
+            if scheme(cfg.algo).has_coordinator:
                 coordinator = Coordinator(cfg, init, *spaces)
                 found = coord_ckpt.load_latest()
                 if found is not None:

@@ -10,53 +10,27 @@ and hands the coordinator what its scheme shares.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import torch
 
 from fleet_ray.agents import MPOLearner
 from fleet_ray.agents.bc import StartingPoint
+from fleet_ray.agents.replay import rng_state_in, rng_state_out
 from fleet_ray.config import RunConfig
-from fleet_ray.core import AgentContribution, GroupPolicy, state_dict_nbytes
+from fleet_ray.core import AgentContribution, Exchange, GroupPolicy, SegmentOutput, state_dict_nbytes
 from fleet_ray.env import PowertrainEnv, evaluate
 from fleet_ray.fleet.checkpoint import CheckpointDir
 from fleet_ray.routes import build_scenario
+from fleet_ray.schemes import scheme
 
 STOCHASTIC_METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
-LEARNS_LOCALLY = {"individual": True, "shared": True, "impala": False, "modified_impala": True}
-SENDS_EXPERIENCE = {"individual": False, "shared": False, "impala": True, "modified_impala": True}
 
 
 def vehicle_seed(seed: int, vehicle_id: int) -> int:
     return int(np.random.SeedSequence([seed, vehicle_id]).generate_state(1)[0])
-
-
-@dataclass
-class SegmentOutput:
-    """What one segment produced; `contribution` / `experience` go to the coordinator."""
-
-    vehicle_id: int
-    steps: int
-    route_done: bool
-    contribution: AgentContribution | None = None
-    experience: dict[str, np.ndarray] | None = None
-    learner: dict[str, float] = field(default_factory=dict)
-    sim_cpu_s: float = 0.0
-    learn_cpu_s: float = 0.0
-    bytes_sent: int = 0
-
-
-class Exchange(Protocol):
-    """How a vehicle reaches the coordinator (in process, or a Ray actor handle)."""
-
-    def latest(self) -> GroupPolicy | None: ...
-
-    def latest_version(self) -> int: ...
-
-    def submit(self, out: SegmentOutput) -> None: ...
 
 
 class Vehicle:
@@ -66,7 +40,7 @@ class Vehicle:
         policy weights alone (a fresh critic and an empty buffer)."""
         self.id = vehicle_id
         self.cfg = cfg
-        self.scheme = cfg.algo
+        self.scheme = scheme(cfg.algo)
         self.scenario = build_scenario(cfg.scenario, cfg.fleet.size)
         probe = PowertrainEnv(self.scenario.eval_route, cfg.env, randomize=False)
         self.learner = MPOLearner(probe.observation_space, probe.action_space, cfg.agent,
@@ -93,7 +67,7 @@ class Vehicle:
     # ----- one training route -------------------------------------------------------------
     def start_route(self, central: GroupPolicy | None = None) -> str:
         """Draw the next work shift; IMPALA schemes reset their policy to the central one."""
-        if central is not None and self.scheme in ("impala", "modified_impala"):
+        if central is not None and self.scheme.takes_central_at_route_start:
             self.learner.load_policy_weights(central.weights)
             self.group = central
         route = self.scenario.sample_training_route(self.id, self.rng)
@@ -105,7 +79,7 @@ class Vehicle:
 
     def run_segment(self, group: GroupPolicy | None = None) -> SegmentOutput:
         """Drive update_interval_s simulated seconds, then learn and share (paper Alg. 1 left)."""
-        if group is not None and self.scheme == "shared" and group.version > self.group_version:
+        if group is not None and self.scheme.regularised_by_group and group.version > self.group_version:
             self.group = group
         env, learner, cfg = self._env, self.learner, self.cfg
         n = min(self._steps_left, int(round(cfg.fleet.update_interval_s / cfg.env.dt)))
@@ -127,16 +101,16 @@ class Vehicle:
         self._obs = obs
         self.sim_time_s += n * cfg.env.dt
         out = SegmentOutput(self.id, n, self._steps_left <= 0, sim_cpu_s=time.process_time() - c0)
-        if SENDS_EXPERIENCE[self.scheme]:  # this segment's transitions, straight from the replay buffer
+        if self.scheme.sends_experience:  # this segment's transitions, straight from the replay buffer
             out.experience, self._cursor = learner.export_transitions(self._cursor)
             out.bytes_sent += int(sum(a.nbytes for a in out.experience.values()))
-        if LEARNS_LOCALLY[self.scheme]:
+        if self.scheme.learns_locally:
             c1 = time.process_time()
-            group_policy = self.group if self.scheme == "shared" else None
+            group_policy = self.group if self.scheme.regularised_by_group else None
             out.learner = dict(learner.update(group_policy=group_policy))
             out.learn_cpu_s = time.process_time() - c1
             self.updates += 1
-        if self.scheme == "shared":
+        if self.scheme.sends_contribution:
             out.contribution = AgentContribution(
                 vehicle_id=self.id, policy=learner.policy_weights(), critic=learner.critic_weights(),
                 states=learner.sample_states(cfg.sharing.states_per_agent),
@@ -147,7 +121,7 @@ class Vehicle:
 
     def finish_route(self, central: GroupPolicy | None = None, latest_version: int = -1) -> dict[str, Any]:
         """Evaluate greedily on the deterministic evaluation route; checkpoint; one metrics row."""
-        if central is not None and self.scheme == "impala":
+        if central is not None and self.scheme.evaluates_central:
             self.learner.load_policy_weights(central.weights)  # IMPALA acts with the central policy
             self.group = central
         c0 = time.process_time()
@@ -173,17 +147,17 @@ class Vehicle:
 
     def run_route(self, exchange: Exchange) -> tuple[dict[str, Any], list[SegmentOutput]]:
         """A whole route against an exchange (used by the Ray actor; asynchronous sharing)."""
-        central = exchange.latest() if self.scheme in ("impala", "modified_impala") else None
+        central = exchange.latest() if self.scheme.takes_central_at_route_start else None
         self.start_route(central)
         outs = []
         while True:
-            group = exchange.latest() if self.scheme == "shared" else None
+            group = exchange.latest() if self.scheme.regularised_by_group else None
             out = self.run_segment(group)
             exchange.submit(out)
             outs.append(out)
             if out.route_done:
                 break
-        central = exchange.latest() if self.scheme == "impala" else None
+        central = exchange.latest() if self.scheme.evaluates_central else None
         return self.finish_route(central, exchange.latest_version()), outs
 
     # ----- state ----------------------------------------------------------------------------
@@ -195,7 +169,7 @@ class Vehicle:
         state = {
             "learner": self.learner.state_dict(), "routes_done": self.routes_done,
             "sim_time_s": self.sim_time_s, "updates": self.updates, "collisions": self.collisions,
-            "rng": _rng_state(self.rng),
+            "rng": rng_state_out(self.rng),
             "group": None if self.group is None else {"version": self.group.version, "weights": self.group.weights},
         }
         if hasattr(self.learner, "buffer") and hasattr(self.learner.buffer, "state_dict"):
@@ -211,7 +185,7 @@ class Vehicle:
         self.updates = int(state["updates"])
         self.collisions = int(state["collisions"])
         self.rng = np.random.default_rng()
-        self.rng.bit_generator.state = _rng_from_state(state["rng"])
+        self.rng.bit_generator.state = rng_state_in(state["rng"])
         g = state["group"]
         self.group = None if g is None else GroupPolicy(int(g["version"]), dict(g["weights"]))
 
@@ -229,15 +203,3 @@ class Vehicle:
         import os
 
         return os.getpid()
-
-
-def _rng_state(rng: np.random.Generator) -> dict[str, Any]:
-    """The generator's state as strings/ints only (loadable with weights_only=True)."""
-    s = rng.bit_generator.state
-    return {"bit_generator": s["bit_generator"], "state": str(s["state"]["state"]), "inc": str(s["state"]["inc"]),
-            "has_uint32": int(s["has_uint32"]), "uinteger": int(s["uinteger"])}
-
-
-def _rng_from_state(d: dict[str, Any]) -> dict[str, Any]:
-    return {"bit_generator": d["bit_generator"], "state": {"state": int(d["state"]), "inc": int(d["inc"])},
-            "has_uint32": int(d["has_uint32"]), "uinteger": int(d["uinteger"])}

@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from fleet_ray.atomic import write_atomic
 
 METRIC_COLUMNS: dict[str, pa.DataType] = {
     "run_id": pa.string(), "scheme": pa.string(), "scenario": pa.string(), "fleet_size": pa.int64(),
@@ -64,9 +65,7 @@ class ParquetTable:
 
     def flush(self) -> None:
         table = pa.Table.from_pylist(self.rows, schema=self.schema)
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        pq.write_table(table, tmp)
-        os.replace(tmp, self.path)
+        write_atomic(self.path, lambda f: pq.write_table(table, f))
 
     @staticmethod
     def read_rows(path: Path) -> list[dict[str, Any]]:

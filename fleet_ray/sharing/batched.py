@@ -14,7 +14,7 @@ import torch
 from torch import nn
 from torch.func import functional_call, vmap
 
-from fleet_ray.agents.networks import ActionSpec
+from fleet_ray.agents.networks import ActionSpec, one_hot
 from fleet_ray.sharing.distill import state_value
 from fleet_ray.validation import require
 
@@ -81,11 +81,6 @@ def sample_value_actions(spec: ActionSpec, mode: str, num_samples: int, mean: to
     return a_cont, a_disc
 
 
-def onehot(a_disc: torch.Tensor, n_disc: int) -> torch.Tensor:
-    return nn.functional.one_hot(a_disc, n_disc).to(torch.float32) if n_disc else a_disc.new_zeros(
-        (*a_disc.shape, 0), dtype=torch.float32)
-
-
 def q_at_samples(template: nn.Module, stacked: Mapping[str, torch.Tensor], states: torch.Tensor,
                  a_cont: torch.Tensor, a_disc: torch.Tensor, n_disc: int, chunk_rows: int) -> torch.Tensor:
     """Q_i(s, a_j) for the M sampled actions: states [N, B, d], actions [M, N, B, *] -> [N, B, M].
@@ -99,7 +94,7 @@ def q_at_samples(template: nn.Module, stacked: Mapping[str, torch.Tensor], state
     ac = a_cont.transpose(0, 1).reshape(n, m * b, -1)
     ad = a_disc.transpose(0, 1).reshape(n, m * b)
     step = max(1, chunk_rows // n)
-    q = torch.cat([agent_q(template, stacked, s[:, r:r + step], ac[:, r:r + step], onehot(ad[:, r:r + step], n_disc))
+    q = torch.cat([agent_q(template, stacked, s[:, r:r + step], ac[:, r:r + step], one_hot(ad[:, r:r + step], n_disc))
                    for r in range(0, m * b, step)], 1)
     return q.reshape(n, m, b).transpose(1, 2)
 
@@ -125,7 +120,7 @@ def evaluate_agents(policy_template: nn.Module, critic_template: nn.Module, poli
         mean, std, logits = (torch.cat(parts, 1) for parts in zip(*outs))
         g_cont, g_disc = greedy_actions(mean, logits)
         q_greedy = torch.cat([agent_q(critic_template, critics, states[:, r:r + step], g_cont[:, r:r + step],
-                                      onehot(g_disc[:, r:r + step], spec.n_disc))
+                                      one_hot(g_disc[:, r:r + step], spec.n_disc))
                               for r in range(0, states.shape[1], step)], 1)
         a_cont, a_disc = sample_value_actions(spec, mode, num_samples, mean, std, logits, generator)
         v = state_value(q_at_samples(critic_template, critics, states, a_cont, a_disc, spec.n_disc, chunk_rows))

@@ -78,13 +78,3 @@ def group_regression_loss(zeta: torch.Tensor, ce_disc: torch.Tensor, ce_cont: to
     return (zeta * (ce_disc + ce_cont)).mean(-1).sum()
 
 
-def categorical_kl(p_logits: torch.Tensor, q_logits: torch.Tensor) -> torch.Tensor:
-    """KL(p || q) of two categoricals given by logits, [..., n] -> [...]."""
-    logp = torch.log_softmax(p_logits, dim=-1)
-    return (logp.exp() * (logp - torch.log_softmax(q_logits, dim=-1))).sum(-1)
-
-
-def gaussian_kl(mu_p: torch.Tensor, sigma_p: torch.Tensor, mu_q: torch.Tensor, sigma_q: torch.Tensor) -> torch.Tensor:
-    """KL(N(mu_p, sigma_p) || N(mu_q, sigma_q)) summed over dims (the cross-entropy minus H(p))."""
-    entropy_p = (0.5 * (1.0 + _LOG_2PI) + torch.log(sigma_p)).sum(-1)
-    return gaussian_cross_entropy(mu_p, sigma_p, mu_q, sigma_q) - entropy_p

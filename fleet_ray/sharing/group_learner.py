@@ -9,20 +9,20 @@ estimate of Eq. (regression)), or the whole pool; see docs/sharing.md for the ch
 """
 from __future__ import annotations
 
-import time
 from typing import Any, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
 import torch
 
+from fleet_ray.agents.mpo import categorical_kl, gaussian_kl
 from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet
 from fleet_ray.core import AgentContribution, GroupPolicy, state_dict_nbytes
 from fleet_ray.sharing.batched import AgentTargets, evaluate_agents, stack_state_dicts
 from fleet_ray.sharing.config import SharingConfig
-from fleet_ray.sharing.distill import (advantage_weights, categorical_cross_entropy, categorical_kl,
-                                       gaussian_cross_entropy, gaussian_kl, group_regression_loss,
-                                       log_advantage_weights)
+from fleet_ray.sharing.distill import (advantage_weights, categorical_cross_entropy, gaussian_cross_entropy,
+                                       group_regression_loss, log_advantage_weights)
+from fleet_ray.timing import device_now, lap
 from fleet_ray.validation import require
 
 
@@ -71,7 +71,10 @@ class _StratifiedSampler:
 
 
 class GroupPolicyLearner:
-    """Advantage-weighted regression of a group policy on the fleet's current agent policies."""
+    """Advantage-weighted regression of a group policy on the fleet's current agent policies
+    (the coordinator's learner protocol, fleet_ray.core.CoordinatorLearner)."""
+
+    update_kind = "group_update"
 
     def __init__(self, obs_space: gym.spaces.Box, action_space: gym.Space, hidden: list[int],
                  cfg: SharingConfig, seed: int = 0, initial_weights: Mapping[str, torch.Tensor] | None = None):
@@ -95,51 +98,53 @@ class GroupPolicyLearner:
     def version(self) -> int:
         return self._version
 
-    def group_policy(self) -> GroupPolicy:
+    def published(self) -> GroupPolicy:
         """The current group policy (CPU tensors), stamped with its version."""
         return GroupPolicy(self._version, {k: v.detach().cpu().clone() for k, v in self.net.state_dict().items()})
 
     # -- one group update ------------------------------------------------------------------------
-    def update(self, contributions: Sequence[AgentContribution]) -> tuple[GroupPolicy, dict[str, float]]:
-        """Distil the contributions into a new group policy (version + 1) and diagnostics."""
+    def update(self, contributions: Sequence[AgentContribution],
+               experience: Sequence[Mapping[str, Any]] = ()) -> tuple[GroupPolicy, dict[str, float]]:
+        """Distil the contributions into a new group policy (version + 1) and diagnostics. (Shared
+        vehicles send no experience: `experience` is part of the coordinator's learner protocol.)"""
         require(len(contributions) >= 1, "contributions", len(contributions), "at least one AgentContribution")
         times = dict.fromkeys(("t_batch_sampling_s", "t_agent_targets_s", "t_advantage_weights_s", "t_loss_s",
                                "t_backward_s", "t_optimizer_step_s", "t_diagnostics_s"), 0.0)
-        t_start = tick = self._now()
+        t_start = tick = device_now(self.device)
 
         states, mask = self._stack_states(contributions)
         policies = stack_state_dicts([c.policy for c in contributions], self._policy_template, "policy", self.device)
         critics = stack_state_dicts([c.critic for c in contributions], self._critic_template, "critic", self.device)
-        tick = self._lap(times, "t_batch_sampling_s", tick)
+        tick = lap(times, "t_batch_sampling_s", tick, self.device)
 
         targets = evaluate_agents(self._policy_template, self._critic_template, policies, critics, states, self.spec,
                                   self.cfg.value_action_sampling, self.cfg.num_action_samples, self.generator,
                                   self.cfg.eval_chunk_rows)
-        tick = self._lap(times, "t_agent_targets_s", tick)
+        tick = lap(times, "t_agent_targets_s", tick, self.device)
         zeta = advantage_weights(targets.q_greedy, targets.v, self.cfg.beta, mask)
         pool = _Pool(states, mask, targets, zeta)
-        tick = self._lap(times, "t_advantage_weights_s", tick)
+        tick = lap(times, "t_advantage_weights_s", tick, self.device)
 
         sampler = _StratifiedSampler(pool, self.cfg.minibatch_size, self.generator)
         for _ in range(self.cfg.regression_iterations):
             idx = sampler.next()
-            tick = self._lap(times, "t_batch_sampling_s", tick)
+            tick = lap(times, "t_batch_sampling_s", tick, self.device)
             loss = self._loss(pool, idx)
-            tick = self._lap(times, "t_loss_s", tick)
+            tick = lap(times, "t_loss_s", tick, self.device)
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            tick = self._lap(times, "t_backward_s", tick)
+            tick = lap(times, "t_backward_s", tick, self.device)
             self.optimizer.step()
-            tick = self._lap(times, "t_optimizer_step_s", tick)
+            tick = lap(times, "t_optimizer_step_s", tick, self.device)
 
         diag = self._diagnostics(pool, contributions, targets, mask)
-        self._lap(times, "t_diagnostics_s", tick)
+        lap(times, "t_diagnostics_s", tick, self.device)
         self._version += 1
-        group = self.group_policy()
+        group = self.published()
         received = [state_dict_nbytes(c.policy) + state_dict_nbytes(c.critic) + int(np.asarray(c.states).nbytes)
                     for c in contributions]
         diag.update(times)
-        diag.update(t_total_s=self._now() - t_start, n_agents=float(len(contributions)), pooled_states=float(pool.total),
+        diag.update(t_total_s=device_now(self.device) - t_start, n_agents=float(len(contributions)), pooled_states=float(pool.total),
                     minibatch_size=float(sampler.rows_per_iteration), bytes_received=float(sum(received)),
                     bytes_received_per_agent=float(np.mean(received)), bytes_sent=float(state_dict_nbytes(group.weights)),
                     group_version=float(self._version))
@@ -179,7 +184,7 @@ class GroupPolicyLearner:
         ce_d = categorical_cross_entropy(pool.probs, logits_g)
         ce_c = gaussian_cross_entropy(pool.mean, pool.std, mu_g, sigma_g)
         final_loss = float(group_regression_loss(pool.zeta_whole, ce_d, ce_c))  # Eq. (regression), whole pool
-        kl = gaussian_kl(mu_g, sigma_g, pool.mean, pool.std)
+        kl = gaussian_kl(mu_g, sigma_g, pool.mean, pool.std).sum(-1)
         if self.spec.n_disc:
             kl = kl + categorical_kl(logits_g, pool.logits)
         n, sizes = pool.n_agents, pool.sizes.double()
@@ -194,17 +199,6 @@ class GroupPolicyLearner:
             out[f"kl_group_agent_{c.vehicle_id}"] = float(kl_agent[i])
             out[f"zeta_mean_{c.vehicle_id}"] = float(zeta_agent[i])
         return out
-
-    # -- timing helpers ----------------------------------------------------------------------------
-    def _now(self) -> float:
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
-        return time.perf_counter()
-
-    def _lap(self, times: dict[str, float], key: str, since: float) -> float:
-        now = self._now()
-        times[key] += now - since
-        return now
 
     # -- checkpoint ----------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

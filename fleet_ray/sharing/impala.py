@@ -5,17 +5,20 @@ policy, stamped with a version, is what IMPALA vehicles act with (and are reset 
 """
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
 
 from fleet_ray.agents import MPOConfig, MPOLearner
-from fleet_ray.core import GroupPolicy
+from fleet_ray.core import AgentContribution, GroupPolicy
 
 
 class CentralLearner:
-    """`ingest` trajectories from any vehicle, `update` on the pool, publish `policy()`."""
+    """`update` ingests trajectories from any vehicle and learns on the pool; `published()` is its
+    policy (the coordinator's learner protocol, fleet_ray.core.CoordinatorLearner)."""
+
+    update_kind = "central_update"
 
     def __init__(self, obs_space: gym.spaces.Box, action_space: gym.Space, cfg: MPOConfig, seed: int = 0,
                  initial_weights: Mapping[str, Any] | None = None):
@@ -34,16 +37,20 @@ class CentralLearner:
         self.learner.observe_batch(batch)
         self._bytes_in += int(sum(np.asarray(v).nbytes for v in batch.values()))
 
-    def update(self) -> dict[str, float]:
-        """One MPO update on the pooled replay; a new policy version unless the update was skipped."""
+    def update(self, contributions: Sequence[AgentContribution] = (),
+               experience: Sequence[Mapping[str, np.ndarray]] = ()) -> tuple[GroupPolicy, dict[str, float]]:
+        """Ingest `experience`, then one MPO update on the pooled replay; a new policy version unless
+        the update was skipped. (IMPALA vehicles send no contributions.)"""
+        for batch in experience:
+            self.ingest(batch)
         diag = self.learner.update()
         if not diag.get("skipped_update", 0.0):
             self._version += 1
         received, self._bytes_in = self._bytes_in, 0
-        return {**diag, "policy_version": float(self._version), "bytes_received": float(received),
-                "t_total_s": float(diag.get("update_time_s", 0.0))}
+        return self.published(), {**diag, "policy_version": float(self._version), "bytes_received": float(received),
+                                  "t_total_s": float(diag.get("update_time_s", 0.0))}
 
-    def policy(self) -> GroupPolicy:
+    def published(self) -> GroupPolicy:
         return GroupPolicy(self._version, self.learner.policy_weights())
 
     def state_dict(self, include_buffer: bool = True) -> dict[str, Any]:

@@ -1,0 +1,86 @@
+"""The learning schemes, one row each: who acts with what, who learns, what is sent, what the
+coordinator does with it and what comes back (paper Section 2, Fig. central_framework).
+
+The vehicle, the coordinator and the runners ask the scheme; none of them compares scheme names.
+Adding a scheme is a row here and a `conf/algo/<name>.yaml` (docs/fleet.md, "Schemes").
+
+| scheme | vehicles learn | sent to the coordinator | coordinator | vehicles take the published policy |
+|---|---|---|---|---|
+| individual | MPO on their own replay | nothing | none | never |
+| shared | MPO + KL to the group policy (Eq. agent) | pi_i, Q_i, sampled states | distils the group policy (Eq. group) | as the KL target, whenever a newer version is out |
+| impala | no | transitions | one MPO learner on the pooled replay | acts with it: loaded at each route start and for evaluation |
+| modified_impala | MPO on their own replay | transitions | as impala | loaded at each route start, then learnt from locally |
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable, Mapping
+
+if TYPE_CHECKING:  # the table is read by the config module: no heavy imports at module level
+    import gymnasium as gym
+    import torch
+
+    from fleet_ray.config import RunConfig
+    from fleet_ray.core import CoordinatorLearner
+
+    CoordinatorFactory = Callable[[RunConfig, Mapping[str, torch.Tensor], gym.spaces.Box, gym.Space],
+                                  CoordinatorLearner]
+
+
+@dataclass(frozen=True)
+class Scheme:
+    name: str
+    learns_locally: bool  # vehicles run MPO updates on their own replay buffer
+    regularised_by_group: bool  # ... with the KL term towards the published (group) policy
+    sends_contribution: bool  # vehicles send (pi_i, Q_i, sampled states) after each update
+    sends_experience: bool  # vehicles send the segment's transitions
+    takes_central_at_route_start: bool  # vehicles load the published policy when a route starts
+    evaluates_central: bool  # vehicles load the published policy before their evaluation
+    coordinator: "CoordinatorFactory | None" = None  # builds the coordinator's learner; None: no coordinator
+    published_name: str = ""  # what the published policy is called (eval tables, logs)
+
+    @property
+    def has_coordinator(self) -> bool:
+        return self.coordinator is not None
+
+    @property
+    def reads_published(self) -> bool:
+        """Whether vehicles ever read the published policy."""
+        return self.regularised_by_group or self.takes_central_at_route_start or self.evaluates_central
+
+
+def _group_learner(cfg, init_policy, obs_space, action_space):
+    from fleet_ray.sharing import GroupPolicyLearner
+
+    return GroupPolicyLearner(obs_space, action_space, list(cfg.agent.hidden_sizes), cfg.sharing, seed=cfg.seed,
+                              initial_weights=init_policy)
+
+
+def _central_learner(cfg, init_policy, obs_space, action_space):
+    from fleet_ray.sharing.impala import CentralLearner
+
+    return CentralLearner(obs_space, action_space, cfg.agent, seed=cfg.seed, initial_weights=init_policy)
+
+
+SCHEME_TABLE: dict[str, Scheme] = {s.name: s for s in (
+    Scheme("individual", learns_locally=True, regularised_by_group=False, sends_contribution=False,
+           sends_experience=False, takes_central_at_route_start=False, evaluates_central=False),
+    Scheme("shared", learns_locally=True, regularised_by_group=True, sends_contribution=True,
+           sends_experience=False, takes_central_at_route_start=False, evaluates_central=False,
+           coordinator=_group_learner, published_name="group"),
+    Scheme("impala", learns_locally=False, regularised_by_group=False, sends_contribution=False,
+           sends_experience=True, takes_central_at_route_start=True, evaluates_central=True,
+           coordinator=_central_learner, published_name="central"),
+    Scheme("modified_impala", learns_locally=True, regularised_by_group=False, sends_contribution=False,
+           sends_experience=True, takes_central_at_route_start=True, evaluates_central=False,
+           coordinator=_central_learner, published_name="central"),
+)}
+SCHEMES = tuple(SCHEME_TABLE)
+
+
+def scheme(name: str) -> Scheme:
+    """The scheme called `name` (RunConfig validates cfg.algo against SCHEMES)."""
+    from fleet_ray.validation import require
+
+    require(name in SCHEME_TABLE, "algo", name, f"one of {list(SCHEMES)}")
+    return SCHEME_TABLE[name]
