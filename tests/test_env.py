@@ -41,7 +41,7 @@ def test_gymnasium_checker_passes_and_env_is_registered():
 
 
 def test_coast_down_matches_independent_rk4_within_one_percent():
-    cfg = EnvConfig()
+    cfg = EnvConfig(lug_limit_downshift=False)  # the clutch stays closed in 10th (no TCU downshift)
     env = PowertrainEnv(constant_route(25.0), cfg, randomize=False)
     obs, _ = env.reset(seed=0)
     assert obs[0] == pytest.approx(25.0) and obs[3] == 10  # starts at 25 m/s in top gear
@@ -329,4 +329,40 @@ def test_at_the_rev_limit_the_transmission_upshifts_and_stay_is_flagged_inoperab
     # the flag: from the derived features directly (what the policy's mask reads)
     from fleet_ray.env.environment import derived_features
     assert derived_features(v, 3, k)[5] == 0.0 and derived_features(2000.0 / k[3], 3, k)[5] == 1.0
-    assert derived_features(v, 10, k)[5] == 1.0  # no gear above: staying is the only choice
+    assert derived_features(2150.0 / k[10], 10, k)[5] == 1.0  # no gear above: staying is the only choice
+
+
+def test_below_the_lug_limit_the_transmission_downshifts_and_stay_is_flagged_inoperable():
+    cfg = EnvConfig()
+    k = pt.rpm_per_mps(cfg.final_drive_ratio, cfg.wheel_radius_m)
+    v = 650.0 / k[8]  # 650 rpm in 8th: below the lug limit (700), 7th is operable
+    env = PowertrainEnv(constant_route(v, 30), cfg, randomize=False)
+    env.reset(seed=0)
+    env._gear = 8
+    obs, *_, info = env.step((torque(0.0), KEEP))  # "stay" asked below the limit: the TCU downshifts
+    assert info["gear"] == 7 and info["reward_shift"] < 0
+    above = PowertrainEnv(constant_route(750.0 / k[8], 30), cfg, randomize=False)
+    above.reset(seed=0)
+    above._gear = 8
+    assert above.step((torque(0.0), KEEP))[4]["gear"] == 8  # above the limit "stay" stays
+    off = PowertrainEnv(constant_route(v, 30), EnvConfig(lug_limit_downshift=False), randomize=False)
+    off.reset(seed=0)
+    off._gear = 8
+    assert off.step((torque(0.0), KEEP))[4]["gear"] == 8
+    from fleet_ray.env.environment import derived_features
+    assert derived_features(v, 8, k)[5] == 0.0 and derived_features(750.0 / k[8], 8, k)[5] == 1.0
+    assert derived_features(0.0, 1, k)[5] == 1.0  # first gear at a stop: nothing lower, staying is the choice
+    assert derived_features(v, 8, k, down_blocked=True)[5] == 1.0  # a downshift refused by the inhibit: stay
+
+
+def test_the_rule_based_controllers_never_meet_the_transmission_rules():
+    """The shipped, reference and tuned calibrations give identical figures with and without the
+    rev-limit upshift and the lug-limit downshift, on urban, regional and long-haul cycles."""
+    from fleet_ray.env.oem import REFERENCE, SHIPPED, TUNED
+
+    for name in ("truck_urban_delivery_18t", "truck_regional_delivery_18t", "truck_long_haul_18t"):
+        route = load_cycle(name)
+        for cal in (SHIPPED, REFERENCE, TUNED):
+            runs = [evaluate(OEMController(c, cal).act, route, c) for c in
+                    (EnvConfig(), EnvConfig(rev_limit_upshift=False, lug_limit_downshift=False))]
+            assert runs[0] == runs[1], (name, cal)

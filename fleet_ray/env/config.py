@@ -58,6 +58,7 @@ class EnvConfig:
     # Over-speed protection: at the rev limit (governed speed) in gear, the TCU upshifts if it can
     # ("stay" is not operable there; docs/simulator.md).
     rev_limit_upshift: bool = True
+    lug_limit_downshift: bool = True
     # Reward normalisers and episode end
     max_accel_error: float = 3.0  # Delta A_max [m/s^2], paper Table 1 "A_max"
     collision_penalty: float = 300.0  # subtracted once on collision (> |worst step reward| / (1 - gamma))
