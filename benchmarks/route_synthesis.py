@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from fleet_ray.routes import ROUTE_TYPES, SCENARIOS, ScenarioConfig, build_scenario, cycle_stats, load_cycle
+from fleet_ray.routes import PAPER_SCENARIOS, ROUTE_TYPES, ScenarioConfig, build_scenario, cycle_stats, load_cycle
 from fleet_ray.routes import synthesize_cycles
 
 KEYS = ("mean_speed_mps", "idle_share", "stops_per_km", "accel_std_mps2", "accel_p05_mps2", "accel_p95_mps2",
@@ -29,7 +29,7 @@ def main() -> None:
     args = ap.parse_args()
     load_cycle(ROUTE_TYPES[0])  # parse the CSVs once, outside the timings
     build_s = {}
-    for name in SCENARIOS:
+    for name in PAPER_SCENARIOS:
         t0 = time.perf_counter()
         build_scenario(ScenarioConfig(name=name, n_synth_routes=args.n), args.fleet)
         build_s[name] = round(time.perf_counter() - t0, 3)

@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from fleet_ray.routes import (HIGHWAY, ROUTE_TYPES, SCENARIOS, SUBURBAN, URBAN, Route, ScenarioConfig,
+from fleet_ray.routes import (HIGHWAY, PAPER_SCENARIOS, ROUTE_TYPES, SUBURBAN, URBAN, Route, ScenarioConfig,
                               build_scenario, cycle_stats, list_cycles, load_cycle, synthesize_cycles)
 from fleet_ray.routes.synthesis import STANDSTILL_MPS
 from fleet_ray.validation import ConfigError
@@ -113,9 +113,9 @@ def test_cycle_stats_on_a_hand_made_cycle():
 
 def test_scenarios_build_fast_deterministic_and_as_specified():
     t0 = time.perf_counter()
-    scen = {name: build_scenario(ScenarioConfig(name=name), 15) for name in SCENARIOS}
+    scen = {name: build_scenario(ScenarioConfig(name=name), 15) for name in PAPER_SCENARIOS}
     assert time.perf_counter() - t0 < 2.0  # < 1 s on an idle core; slack for a shared CI machine
-    single, s1, s2, s3 = (scen[n] for n in SCENARIOS)
+    single, s1, s2, s3 = (scen[n] for n in PAPER_SCENARIOS)
     assert single.eval_route.name == SUBURBAN and single.route_set(0)[0] is single.eval_route
     assert len(s1.route_set(0)) == 25 and len({r.name for r in s1.route_set(0)}) == 25
     assert s1.eval_route.distance_m == pytest.approx(sum(load_cycle(n).distance_m for n in ROUTE_TYPES))

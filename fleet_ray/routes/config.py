@@ -6,7 +6,8 @@ from typing import List
 
 from fleet_ray.validation import require, require_positive
 
-SCENARIOS = ("single_route", "s1_diverse", "s2_suburban", "s3_adaptation", "files")
+PAPER_SCENARIOS = ("single_route", "s1_diverse", "s2_suburban", "s3_adaptation")  # built from shipped cycles
+SCENARIOS = PAPER_SCENARIOS + ("files",)  # files: the fleet's own route files
 
 
 @dataclass
