@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 
 import fleet_ray.train as train
-from fleet_ray.config import RunConfig
+from fleet_ray.config import EnvConfig, RunConfig
 from fleet_ray.routes.config import SCENARIOS
 from fleet_ray.validation import ConfigError
 
@@ -188,7 +188,7 @@ def test_eval_of_a_smoke_run_writes_the_table_the_traces_and_the_figures(smoke_r
         assert set(traces.route) == {route} and set(traces.controller) == set(table.controller)
         oem = traces[traces.controller == "oem"]
         assert len(oem) > 100 and not table.set_index("controller").loc["oem", "collisions"]
-        assert np.allclose(oem.time_s.diff().dropna(), 1.0)
+        assert np.allclose(oem.time_s.diff().dropna(), EnvConfig().dt)  # one row per simulator step
         for name in ("vehicle_0", "vehicle_1", "group"):
             assert (out / f"trace_{name}.png").stat().st_size > 20_000
 

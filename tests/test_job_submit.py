@@ -151,4 +151,5 @@ def test_launch_files_are_well_formed():
         assert subprocess.run(["bash", "-n", str(REPO / "launch" / script)]).returncode == 0
     for variant, base in (("cpu", "rayproject/ray:2.60.0-py311"), ("gpu", "rayproject/ray:2.60.0-py311-gpu")):
         text = (REPO / "docker" / f"Dockerfile.{variant}").read_text()
-        assert f"FROM {base}\n" in text and "pip install --no-cache-dir -e ." in text
+        # a regular install (the configs travel inside the package), not an editable one
+        assert f"FROM {base}\n" in text and "RUN pip install --no-cache-dir .\n" in text and " -e " not in text

@@ -52,7 +52,9 @@ def test_mpo_from_oem_clone_keeps_driving(tmp_path):
     learner.load_critic_weights(start.critic)  # as a Vehicle starts: the warmed-up critic and the anchor
     learner.set_anchor(weights)
     start = greedy_rollout(learner, scenario.eval_route, env_cfg)
-    assert start["top_gear"] >= 6 and start["reward_per_step"] > -0.25, start  # the clone drives
+    # the clone drives: the shipped controller scores -0.286 with the tuned reward (docs/simulator.md);
+    # an untrained policy about -0.37
+    assert start["top_gear"] >= 6 and start["reward_per_step"] > -0.30, start
 
     rng = np.random.default_rng(0)
     env = PowertrainEnv(scenario.sample_training_route(0, rng), env_cfg, randomize=True)
