@@ -183,10 +183,10 @@ def check_fits(cfg: RunConfig, shares: tuple[float, float], have_cpus: float) ->
     vehicle, coord = shares
     coordinator = coord if scheme(cfg.algo).has_coordinator else 0.0
     need = vehicle * cfg.fleet.size + coordinator
-    if need <= have_cpus + 1e-9 and vehicle > 0.0:
+    if need <= have_cpus + 1e-9 and (vehicle > 0.0 or cfg.ray.num_cpus_per_vehicle is not None):
         return
     given = ", ".join(f"ray.{k}={getattr(cfg.ray, k)}" for k in ("num_cpus_per_vehicle", "num_cpus_coordinator")
-                      if getattr(cfg.ray, k) is not None)
+                      if getattr(cfg.ray, k) is not None) or "automatic CPU shares"
     raise ConfigError(
         f"{given}: {cfg.fleet.size} vehicles ({vehicle:g} CPU each) + coordinator ({coordinator:g}) need {need:g} "
         f"CPUs, expected at most the {have_cpus:g} CPUs of the local Ray runtime with a share > 0 per vehicle "
