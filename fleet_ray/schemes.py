@@ -14,17 +14,17 @@ Adding a scheme is a row here and a `conf/algo/<name>.yaml` (docs/fleet.md, "Sch
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 if TYPE_CHECKING:  # the table is read by the config module: no heavy imports at module level
     import gymnasium as gym
     import torch
 
-    from fleet_ray.config import RunConfig
     from fleet_ray.core import CoordinatorLearner
 
-    CoordinatorFactory = Callable[[RunConfig, Mapping[str, torch.Tensor], gym.spaces.Box, gym.Space],
-                                  CoordinatorLearner]
+    # (run config, initial policy weights, observation space, action space) -> the coordinator's learner.
+    # The run config is typed Any: fleet_ray.config imports this table, so this module does not import it.
+    CoordinatorFactory = Callable[[Any, Mapping[str, torch.Tensor], gym.spaces.Box, gym.Space], CoordinatorLearner]
 
 
 @dataclass(frozen=True)
