@@ -103,16 +103,6 @@ def trained_policies(run_dir: Path, cfg, which: str = "all") -> dict[str, tuple[
     return out
 
 
-def _greedy(weights: dict, cfg, route) -> Callable[[np.ndarray], Any]:
-    from fleet_ray.agents.learner import MPOLearner
-    from fleet_ray.env import PowertrainEnv
-
-    probe = PowertrainEnv(route, cfg.env, randomize=False)
-    learner = MPOLearner(probe.observation_space, probe.action_space, cfg.agent)
-    learner.load_policy_weights(weights)
-    return lambda obs: learner.act(obs, greedy=True)[0]
-
-
 def resolve_route(cfg, opts: dict[str, str]):
     from fleet_ray.routes import build_scenario, list_cycles, load_cycle, read_route_file
 
@@ -130,16 +120,26 @@ def evaluate_run(run_dir: Path, opts: dict[str, str]) -> tuple[pd.DataFrame, pd.
     """(summary table, per-step traces, output folder) for the run's trained policies and the OEM."""
     import torch
 
-    from fleet_ray.env import OEMController, evaluate
+    from fleet_ray.agents.learner import MPOLearner
+    from fleet_ray.env import OEMController, PowertrainEnv, evaluate
 
     cfg = load_run_config(run_dir, keep_scenario=not ({"route", "route_file"} & set(opts)))
     torch.set_num_threads(max(1, cfg.agent.torch_threads))
     route = resolve_route(cfg, opts)
     policies = trained_policies(run_dir, cfg, opts.get("policy", "all"))
-    controllers: dict[str, tuple[Callable, str]] = {"oem": (OEMController(cfg.env).act, "")}
-    controllers.update({name: (_greedy(w, cfg, route), path) for name, (w, path) in policies.items()})
+    # One learner acts for every trained controller in turn (each one's weights loaded before its run).
+    probe = PowertrainEnv(route, cfg.env, randomize=False)
+    learner = MPOLearner(probe.observation_space, probe.action_space, cfg.agent)
+
+    def greedy(obs: np.ndarray) -> Any:
+        return learner.act(obs, greedy=True)[0]
+
+    controllers: dict[str, tuple[Callable, dict | None, str]] = {"oem": (OEMController(cfg.env).act, None, "")}
+    controllers.update({name: (greedy, w, path) for name, (w, path) in policies.items()})
     rows, traces = [], []
-    for name, (act, path) in controllers.items():
+    for name, (act, weights, path) in controllers.items():
+        if weights is not None:
+            learner.load_policy_weights(weights)
         trace: dict[str, list] = {}
         metrics = evaluate(act, route, cfg.env, trace=trace)
         rows.append({"controller": name, **{k: metrics[k] for k in TABLE_COLUMNS[1:-1]}, "checkpoint": path})

@@ -309,23 +309,22 @@ def test_a_shift_is_not_reversed_within_the_inhibit_time():
     assert free.step((torque(2000.0), 2))[4]["gear"] == g  # without the inhibit it hunts freely
 
 
+def _stay_asked(v: float, gear: int, cfg: EnvConfig) -> dict:
+    """One step asking "stay", at constant speed v in `gear`; the step's info."""
+    env = PowertrainEnv(constant_route(v, 30), cfg, randomize=False)
+    env.reset(seed=0)
+    env._gear = gear
+    return env.step((torque(0.0), KEEP))[4]
+
+
 def test_at_the_rev_limit_the_transmission_upshifts_and_stay_is_flagged_inoperable():
     cfg = EnvConfig()
     k = pt.rpm_per_mps(cfg.final_drive_ratio, cfg.wheel_radius_m)
     v = 2150.0 / k[3]  # 2,150 rpm in 3rd: above the governed speed
-    env = PowertrainEnv(constant_route(v, 30), cfg, randomize=False)
-    env.reset(seed=0)
-    env._gear = 3
-    obs, *_, info = env.step((torque(0.0), KEEP))  # "stay" asked at the limit: the TCU upshifts
+    info = _stay_asked(v, 3, cfg)  # "stay" asked at the limit: the TCU upshifts
     assert info["gear"] == 4 and info["reward_shift"] < 0
-    below = PowertrainEnv(constant_route(2000.0 / k[3], 30), cfg, randomize=False)
-    below.reset(seed=0)
-    below._gear = 3
-    assert below.step((torque(0.0), KEEP))[4]["gear"] == 3  # under the limit "stay" stays
-    off = PowertrainEnv(constant_route(v, 30), EnvConfig(rev_limit_upshift=False), randomize=False)
-    off.reset(seed=0)
-    off._gear = 3
-    assert off.step((torque(0.0), KEEP))[4]["gear"] == 3
+    assert _stay_asked(2000.0 / k[3], 3, cfg)["gear"] == 3  # under the limit "stay" stays
+    assert _stay_asked(v, 3, EnvConfig(rev_limit_upshift=False))["gear"] == 3
     # the flag: from the derived features directly (what the policy's mask reads)
     from fleet_ray.env.environment import derived_features
     assert derived_features(v, 3, k)[5] == 0.0 and derived_features(2000.0 / k[3], 3, k)[5] == 1.0
@@ -336,19 +335,10 @@ def test_below_the_lug_limit_the_transmission_downshifts_and_stay_is_flagged_ino
     cfg = EnvConfig()
     k = pt.rpm_per_mps(cfg.final_drive_ratio, cfg.wheel_radius_m)
     v = 650.0 / k[8]  # 650 rpm in 8th: below the lug limit (700), 7th is operable
-    env = PowertrainEnv(constant_route(v, 30), cfg, randomize=False)
-    env.reset(seed=0)
-    env._gear = 8
-    obs, *_, info = env.step((torque(0.0), KEEP))  # "stay" asked below the limit: the TCU downshifts
+    info = _stay_asked(v, 8, cfg)  # "stay" asked below the limit: the TCU downshifts
     assert info["gear"] == 7 and info["reward_shift"] < 0
-    above = PowertrainEnv(constant_route(750.0 / k[8], 30), cfg, randomize=False)
-    above.reset(seed=0)
-    above._gear = 8
-    assert above.step((torque(0.0), KEEP))[4]["gear"] == 8  # above the limit "stay" stays
-    off = PowertrainEnv(constant_route(v, 30), EnvConfig(lug_limit_downshift=False), randomize=False)
-    off.reset(seed=0)
-    off._gear = 8
-    assert off.step((torque(0.0), KEEP))[4]["gear"] == 8
+    assert _stay_asked(750.0 / k[8], 8, cfg)["gear"] == 8  # above the limit "stay" stays
+    assert _stay_asked(v, 8, EnvConfig(lug_limit_downshift=False))["gear"] == 8
     from fleet_ray.env.environment import derived_features
     assert derived_features(v, 8, k)[5] == 0.0 and derived_features(750.0 / k[8], 8, k)[5] == 1.0
     assert derived_features(0.0, 1, k)[5] == 1.0  # first gear at a stop: nothing lower, staying is the choice

@@ -121,7 +121,7 @@ class TensorBoardLogger:
         for summary in hparams_summaries(dict(hparams), finite):
             self.writer.file_writer.add_summary(summary)
         for k, v in finite.items():
-            self.writer.add_scalar(k, v)
+            self.scalar(k, v, 0)
 
     def close(self) -> None:
         self.writer.flush()
