@@ -39,6 +39,9 @@ from fleet_ray.schemes import scheme as scheme_of
 from fleet_ray.train import CONF_DIR, to_run_config
 
 METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
+# Learner diagnostics averaged per route (the anchor's KLs and multipliers show whether it binds).
+LEARNER_DIAG = ("loss_group", "kl_group_d", "kl_group_c", "temperature_d", "kl_estep_d", "q_mean",
+                "kl_anchor_c", "kl_anchor_d", "alpha_anchor_c", "alpha_anchor_d", "kl_discrete")
 # Every run's "routes" list starts with route -1: the fleet before any learning (the clone).
 HOLDOUT_SEED = 90_001  # synthesis seed of the hold-out route; the training sets use synth_seed (0) onwards
 
@@ -74,7 +77,7 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
             for v in running:
                 out = v.run_segment(latest())
                 outs.append(out)
-                for k in ("loss_group", "kl_group_d", "kl_group_c", "temperature_d", "kl_estep_d", "q_mean"):
+                for k in LEARNER_DIAG:
                     if k in out.learner:
                         diag.setdefault(k, []).append(out.learner[k])
                 if coordinator:
@@ -92,7 +95,9 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
         rows.append(row)
         log(f"  route {r:3d}: reward {row['reward_per_step']['mean']:.4f} [{row['reward_per_step']['min']:.4f}, "
             f"{row['reward_per_step']['max']:.4f}]  mpg {row['mpg']['mean']:.3f}  rmse {row['accel_rmse']['mean']:.3f}  "
-            f"shifts/km {row['shifts_per_km']['mean']:.2f} (max {row['shifts_per_km']['max']:.2f})  {row['wall_s']}s")
+            f"shifts/km {row['shifts_per_km']['mean']:.2f} (max {row['shifts_per_km']['max']:.2f})  "
+            f"anchor KL c/d {row['learner'].get('kl_anchor_c', 0):.4f}/{row['learner'].get('kl_anchor_d', 0):.3f} "
+            f"alpha {row['learner'].get('alpha_anchor_c', 0):.2f}/{row['learner'].get('alpha_anchor_d', 0):.2f}  {row['wall_s']}s")
     return rows
 
 

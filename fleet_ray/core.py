@@ -50,10 +50,28 @@ class Learner(Actor, Protocol):
 
 @dataclass
 class GroupPolicy:
-    """A published group policy: PolicyNet weights stamped with a version number."""
+    """A published group policy: PolicyNet weights stamped with a version number.
+
+    With subgroups (algo=subgroup, K > 1) it carries every subgroup's policy and which vehicle
+    belongs to which; `weights` is then subgroup 0's, and a vehicle takes its own with
+    `for_vehicle`. One object for the whole fleet either way (one `ray.put`)."""
 
     version: int
     weights: dict[str, torch.Tensor]
+    subgroups: list[dict[str, torch.Tensor]] = field(default_factory=list)
+    assignment: dict[int, int] = field(default_factory=dict)  # vehicle id -> subgroup index
+
+    @property
+    def policies(self) -> list[dict[str, torch.Tensor]]:
+        """Every policy this message carries (what crosses the network)."""
+        return self.subgroups or [self.weights]
+
+    def for_vehicle(self, vehicle_id: int) -> "GroupPolicy":
+        """The policy vehicle `vehicle_id` is regularised towards (its subgroup's; a vehicle not yet
+        assigned, e.g. one that has just joined, takes subgroup 0's)."""
+        if not self.subgroups:
+            return self
+        return GroupPolicy(self.version, self.subgroups[self.assignment.get(vehicle_id, 0)])
 
 
 @dataclass

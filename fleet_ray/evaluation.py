@@ -95,8 +95,13 @@ def trained_policies(run_dir: Path, cfg, which: str = "all") -> dict[str, tuple[
         ckpt = CheckpointDir(root / "coordinator")
         found = ckpt.load_latest()
         if found is not None:
-            learner = found[1]["learner"]
-            out[published.published_name] = (learner["net"] if "net" in learner else learner["learner"]["policy"], str(ckpt.paths()[-1]))
+            learner, path = found[1]["learner"], str(ckpt.paths()[-1])
+            if "groups" in learner and len(learner["groups"]) > 1:  # algo=subgroup: one policy per subgroup
+                out.update({f"{published.published_name}_{j}": (g["net"], path) for j, g in enumerate(learner["groups"])})
+            elif "groups" in learner:
+                out[published.published_name] = (learner["groups"][0]["net"], path)
+            else:
+                out[published.published_name] = (learner["net"] if "net" in learner else learner["learner"]["policy"], path)
     if not out:
         raise ConfigError(f"run_dir={str(run_dir)!r}: no readable checkpoint (policy={which}) under {root} (has a "
                           "route finished?)")

@@ -8,6 +8,7 @@ Adding a scheme is a row here and a `conf/algo/<name>.yaml` (docs/fleet.md, "Sch
 |---|---|---|---|---|
 | individual | MPO on their own replay | nothing | none | never |
 | shared | MPO + KL to the group policy (Eq. agent) | pi_i, Q_i, sampled states | distils the group policy (Eq. group) | as the KL target, whenever a newer version is out |
+| subgroup | MPO + KL to its subgroup's policy | pi_i, Q_i, sampled states | clusters the vehicles by the states they visit, distils one group policy per subgroup | its subgroup's, as the KL target |
 | impala | no | transitions | one MPO learner on the pooled replay | acts with it: loaded at each route start and for evaluation |
 | modified_impala | MPO on their own replay | transitions | as impala | loaded at each route start, then learnt from locally |
 """
@@ -56,6 +57,13 @@ def _group_learner(cfg, init_policy, obs_space, action_space):
                               initial_weights=init_policy)
 
 
+def _subgroup_learner(cfg, init_policy, obs_space, action_space):
+    from fleet_ray.sharing.subgroup import SubgroupLearner
+
+    return SubgroupLearner(obs_space, action_space, list(cfg.agent.hidden_sizes), cfg.sharing, seed=cfg.seed,
+                           initial_weights=init_policy)
+
+
 def _central_learner(cfg, init_policy, obs_space, action_space):
     from fleet_ray.sharing.impala import CentralLearner
 
@@ -68,6 +76,9 @@ SCHEME_TABLE: dict[str, Scheme] = {s.name: s for s in (
     Scheme("shared", learns_locally=True, regularised_by_group=True, sends_contribution=True,
            sends_experience=False, takes_central_at_route_start=False, evaluates_central=False,
            coordinator=_group_learner, published_name="group"),
+    Scheme("subgroup", learns_locally=True, regularised_by_group=True, sends_contribution=True,
+           sends_experience=False, takes_central_at_route_start=False, evaluates_central=False,
+           coordinator=_subgroup_learner, published_name="group"),
     Scheme("impala", learns_locally=False, regularised_by_group=False, sends_contribution=False,
            sends_experience=True, takes_central_at_route_start=True, evaluates_central=True,
            coordinator=_central_learner, published_name="central"),

@@ -343,6 +343,11 @@ def test_below_the_lug_limit_the_transmission_downshifts_and_stay_is_flagged_ino
     assert derived_features(v, 8, k)[5] == 0.0 and derived_features(750.0 / k[8], 8, k)[5] == 1.0
     assert derived_features(0.0, 1, k)[5] == 1.0  # first gear at a stop: nothing lower, staying is the choice
     assert derived_features(v, 8, k, down_blocked=True)[5] == 1.0  # a downshift refused by the inhibit: stay
+    # env.lug_limit_rpm moves the limit: at 800, 750 rpm in 8th is below it (step and flag agree)
+    assert _stay_asked(750.0 / k[8], 8, EnvConfig(lug_limit_rpm=800.0))["gear"] == 7
+    assert derived_features(750.0 / k[8], 8, k, lug_limit_rpm=800.0)[5] == 0.0
+    with pytest.raises(ConfigError, match=r"env.lug_limit_rpm=300.0: expected a number in \[600.0, 1200.0\]"):
+        EnvConfig(lug_limit_rpm=300.0)
 
 
 def test_the_rule_based_controllers_never_meet_the_transmission_rules():

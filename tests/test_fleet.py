@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from fleet_ray.config import SCHEMES
+from fleet_ray.schemes import scheme
 from fleet_ray.fleet import run
 from fleet_ray.fleet.checkpoint import CheckpointDir, CheckpointError, load
 from fleet_ray.fleet.vehicle import Vehicle
@@ -67,16 +68,17 @@ def test_serial_runner_each_scheme(algo, tmp_path, bc_cache):
     assert (hparams["algo"], hparams["fleet.size"], hparams["agent.hidden_sizes"]) == (algo, 2.0, "[32, 32]")
     assert hparams["scenario.name"] == "single_route" and not any(k.startswith("ray.") for k in hparams)
     assert {"final/reward_per_step_mean", "final/mpg_min", "final/shifts_per_km_max"} <= metric_tags
-    if algo != "impala":  # local learning: one learner update per segment
+    sch = scheme(algo)
+    if sch.learns_locally:  # local learning: one learner update per segment
         assert (t.kind == "learner_update").sum() == 2 * 2 * 2
         assert "vehicle_1/learner/update_time_s" in tags
-    if algo == "shared":
+    if sch.regularised_by_group:  # shared, subgroup
         g = t[t.kind == "group_update"]
         assert len(g) == 4 and (g.n_agents == 2).all() and (g.bytes_received > 0).all()
         assert "vehicle_0/learner/kl_group_c" in tags
         # successive group versions reach the vehicles
         assert m[m.vehicle == 0].sort_values("route_idx").group_version.tolist() == [1, 3]
-    if algo in ("impala", "modified_impala"):
+    if sch.sends_experience:  # impala, modified_impala
         assert (t.kind == "central_update").sum() >= 2
     assert (tmp_path / "summary.json").exists()
     assert (tmp_path / "checkpoints" / "vehicle_1" / "ckpt_000002.pt").exists()

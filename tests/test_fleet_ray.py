@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 
 from fleet_ray.config import SCHEMES
+from fleet_ray.schemes import scheme
 from fleet_ray.fleet import run
 from fleet_config import tb_tags, tiny_config
 
@@ -39,13 +40,13 @@ def test_ray_runner_each_scheme(algo, tmp_path, bc_cache, ray_runtime):
     tags = tb_tags(tmp_path / "tb")
     assert {"fleet/reward_per_step_mean", "vehicle_1/mpg", "vehicle_0/policy_lag"} <= tags
     t = pd.read_parquet(tmp_path / "timings.parquet")
-    if algo == "shared":
+    if scheme(algo).regularised_by_group:  # shared, subgroup
         versions = m.sort_values(["vehicle", "route_idx"]).groupby("vehicle").group_version.apply(list)
         for vs in versions:  # each vehicle picks up newer group versions as the run goes on
             assert vs[0] >= 0 and vs[1] > vs[0]
         assert (t.kind == "group_update").sum() >= 2
         assert "vehicle_0/learner/kl_group_d" in tags
-    if algo in ("impala", "modified_impala"):
+    if scheme(algo).sends_experience:  # impala, modified_impala
         assert (t.kind == "central_update").sum() >= 1
 
 

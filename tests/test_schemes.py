@@ -22,7 +22,9 @@ def test_the_table_is_the_paper_schemes():
     assert not im.learns_locally and im.evaluates_central and im.takes_central_at_route_start
     assert mi.learns_locally and mi.takes_central_at_route_start and not mi.evaluates_central
     assert im.sends_experience and mi.sends_experience
-    with pytest.raises(ConfigError, match=r"algo='ppo': expected one of \['individual', 'shared', 'impala'"):
+    sub = scheme("subgroup")  # the shared scheme with K group policies
+    assert sub.regularised_by_group and sub.sends_contribution and sub.published_name == "group"
+    with pytest.raises(ConfigError, match=r"algo='ppo': expected one of \['individual', 'shared', 'subgroup', 'impala'"):
         scheme("ppo")
 
 

@@ -59,12 +59,14 @@ class EnvConfig:
     # ("stay" is not operable there; docs/simulator.md).
     rev_limit_upshift: bool = True
     lug_limit_downshift: bool = True
+    lug_limit_rpm: float = 700.0  # the lug limit: below it in gear (a downshift operable) the TCU downshifts
     # Reward normalisers and episode end
     max_accel_error: float = 3.0  # Delta A_max [m/s^2], paper Table 1 "A_max"
     collision_penalty: float = 300.0  # subtracted once on collision (> |worst step reward| / (1 - gamma))
 
     def __post_init__(self) -> None:
         require_range("env.dt", self.dt, 0.05, 2.0)
+        require_range("env.lug_limit_rpm", self.lug_limit_rpm, 600.0, 1200.0)
         require_interval("env.mass_range_kg", self.mass_range_kg, 3000.0, 60000.0)
         require_range("env.eval_mass_kg", self.eval_mass_kg, 3000.0, 60000.0)
         require_interval("env.headway_range_s", self.headway_range_s, 0.5, 10.0)

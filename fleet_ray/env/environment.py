@@ -37,7 +37,7 @@ OBS_LOW = np.array([0.0, -6.0, MIN_DEMAND_MPS2, 1.0, MIN_DEMAND_MPS2, 1.0, 0.0, 
 OBS_HIGH = np.array([45.0, 6.0, 6.0, pt.N_GEARS, 6.0, pt.N_GEARS, RPM_OBS_MAX, RPM_OBS_MAX, RPM_OBS_MAX, 1.0, 1.0, 1.0],
                     dtype=np.float32)
 REV_LIMIT_RPM = pt.GOVERNED_RPM  # at or above it in gear, "stay" is not operable while an upshift is
-LUG_LIMIT_RPM = 700.0  # below it in gear, "stay" is not operable while a downshift is (the TCU downshifts)
+LUG_LIMIT_RPM = 700.0  # default of EnvConfig.lug_limit_rpm: below it in gear, "stay" is not operable while a downshift is (the TCU downshifts)
 PAPER_STATE_DIM = 6  # the paper's state; the rest of the observation is derived from it
 # Discrete action index -> observation index of its operability flag (-1: always operable); read by the
 # policy to mask refused gear changes (fleet_ray.agents.networks.set_action_mask_index).
@@ -75,8 +75,8 @@ def _max_power_table(wheel_radius: float, final_drive: float) -> tuple[float, ..
 
 
 def derived_features(v: float, gear: int, rpm_per_mps: tuple[float, ...], up_blocked: bool = False,
-                     down_blocked: bool = False, rev_limit: bool = True, lug_limit: bool = True
-                     ) -> tuple[float, float, float, float, float, float]:
+                     down_blocked: bool = False, rev_limit: bool = True, lug_limit: bool = True,
+                     lug_limit_rpm: float = LUG_LIMIT_RPM) -> tuple[float, float, float, float, float, float]:
     """Engine speed in the gear, one up and one down (0 where absent, capped), and the operability of an
     upshift / a downshift / staying by the same rules step() enforces: a shift keeps the engine speed
     in [idle, governed] and does not reverse the last one within the reversal inhibit (`*_blocked`);
@@ -90,7 +90,7 @@ def derived_features(v: float, gear: int, rpm_per_mps: tuple[float, ...], up_blo
     up_ok = gear < pt.N_GEARS and v * rpm_per_mps[gear + 1] >= pt.IDLE_RPM and not up_blocked
     down_ok = gear > 1 and v * rpm_per_mps[gear - 1] <= pt.GOVERNED_RPM and not down_blocked
     stay_ok = not ((rev_limit and up_ok and v * rpm_per_mps[gear] >= REV_LIMIT_RPM)
-                   or (lug_limit and down_ok and v * rpm_per_mps[gear] < LUG_LIMIT_RPM))
+                   or (lug_limit and down_ok and v * rpm_per_mps[gear] < lug_limit_rpm))
     return rpm(gear), rpm(gear + 1), rpm(gear - 1), float(up_ok), float(down_ok), float(stay_ok)
 
 
@@ -183,7 +183,8 @@ class PowertrainEnv(gym.Env):
         a_des = _clip(self._a_des, MIN_DEMAND_MPS2, 6.0)
         obs = np.array([min(v, V_OBS_MAX), 0.0, a_des, gear, a_des, gear,
                         *derived_features(v, gear, self._rpm_per_mps, rev_limit=c.rev_limit_upshift,
-                                          lug_limit=c.lug_limit_downshift)], dtype=np.float32)
+                                          lug_limit=c.lug_limit_downshift, lug_limit_rpm=c.lug_limit_rpm)],
+                       dtype=np.float32)
         info = {"mass_kg": self.mass_kg, "headway_s": self.headway_s, "s0_m": self.s0_m, "gap_m": gap}
         return obs, info
 
@@ -241,7 +242,7 @@ class PowertrainEnv(gym.Env):
             # the engine is at its rev limit and an upshift is operable: the TCU takes it (over-speed
             # protection; the stay flag of the observation said so), whatever was asked
             new_gear, shift, shifted = gear + 1, 2, True
-        if (not shifted and c.lug_limit_downshift and gear > 1 and v * self._rpm_per_mps[gear] < LUG_LIMIT_RPM
+        if (not shifted and c.lug_limit_downshift and gear > 1 and v * self._rpm_per_mps[gear] < c.lug_limit_rpm
                 and not (self._inhibit_left > 0 and self._last_shift > 0)
                 and v * self._rpm_per_mps[gear - 1] <= pt.GOVERNED_RPM):
             # the engine is below its lug limit and a downshift is operable: the TCU takes it (a truck is
@@ -323,7 +324,7 @@ class PowertrainEnv(gym.Env):
         obs = np.array([v_new if v_new < V_OBS_MAX else V_OBS_MAX, _clip(accel, -6.0, 6.0), _clip(a_des, MIN_DEMAND_MPS2, 6.0), new_gear,
                         _clip(a_des_prev, MIN_DEMAND_MPS2, 6.0), gear,
                         *derived_features(v_new, new_gear, self._rpm_per_mps, *self._blocked(), c.rev_limit_upshift,
-                                          c.lug_limit_downshift)],
+                                          c.lug_limit_downshift, c.lug_limit_rpm)],
                        dtype=np.float32)
         truncated = k >= self._steps and not collision
         if collision:

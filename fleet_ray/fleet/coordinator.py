@@ -72,7 +72,7 @@ class Coordinator:
             lags = [policy.version - 1 - c.group_version_used for c in contributions if c.group_version_used >= 0]
             diag["mean_policy_lag"] = float(sum(lags) / len(lags)) if lags else 0.0
         diag.setdefault("t_total_s", time.perf_counter() - t0)
-        diag["bytes_sent"] = state_dict_nbytes(policy.weights)
+        diag["bytes_sent"] = sum(state_dict_nbytes(w) for w in policy.policies)
         diag["cpu_s"] = time.process_time() - c0
         diag["wall_clock_s"] = wall
         diag["version"] = policy.version

@@ -80,7 +80,7 @@ class Vehicle:
     def run_segment(self, group: GroupPolicy | None = None) -> SegmentOutput:
         """Drive update_interval_s simulated seconds, then learn and share (paper Alg. 1 left)."""
         if group is not None and self.scheme.regularised_by_group and group.version > self.group_version:
-            self.group = group
+            self.group = group.for_vehicle(self.id)
         env, learner, cfg = self._env, self.learner, self.cfg
         n = min(self._steps_left, int(round(cfg.fleet.update_interval_s / cfg.env.dt)))
         obs = self._obs

@@ -23,12 +23,15 @@ class SharingConfig:
     eval_chunk_rows: int = 16384  # rows per batched agent-network call (all N agents; cache-sized is fastest)
     device: str = "cpu"
     torch_threads: int = 1
+    # algo=subgroup: how many group policies the coordinator distils (vehicles clustered by the states
+    # they visit; docs/sharing.md, "Subgroups"). 1 is the shared scheme.
+    num_subgroups: int = 3
 
     def __post_init__(self) -> None:
         require_positive("sharing.beta", self.beta)
         require_positive("sharing.group_lr", self.group_lr)
         for name in ("regression_iterations", "states_per_agent", "num_action_samples", "torch_threads",
-                     "eval_chunk_rows"):
+                     "eval_chunk_rows", "num_subgroups"):
             require(getattr(self, name) >= 1, f"sharing.{name}", getattr(self, name), "an integer >= 1")
         require(self.minibatch_size >= 0, "sharing.minibatch_size", self.minibatch_size, "an integer >= 0")
         require(self.value_action_sampling in ("uniform", "policy"), "sharing.value_action_sampling",
