@@ -28,12 +28,39 @@ class FleetConfig:
     num_routes: int = 2  # training routes (work shifts) per vehicle
     update_interval_s: float = 2500.0  # simulated seconds between learner updates (paper: 2500)
     checkpoint_every: int = 1  # routes between checkpoints
+    # A fleet that changes while it runs (docs/fleet.md, "Joining and leaving"), by route index, one
+    # entry per vehicle (or empty): join[i] = the route vehicle i joins at (from the current group
+    # policy; empty: 0), leave[i] = the route it leaves at (it drives routes [join, leave); its
+    # contribution stops weighing in the group policy; empty: num_routes). E.g. with fleet.size=3 and
+    # fleet.num_routes=20: fleet.join=[0,0,10] fleet.leave=[15,20,20]. (Lists, not {vehicle: route}
+    # dicts: Hydra's command line cannot add keys to a config dict.)
+    join: list[int] = field(default_factory=list)
+    leave: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         require(self.size >= 1, "fleet.size", self.size, "an integer >= 1")
         require(self.num_routes >= 1, "fleet.num_routes", self.num_routes, "an integer >= 1")
         require_positive("fleet.update_interval_s", self.update_interval_s)
         require(self.checkpoint_every >= 1, "fleet.checkpoint_every", self.checkpoint_every, "an integer >= 1")
+        for name in ("join", "leave"):
+            given = list(getattr(self, name))
+            require(len(given) in (0, self.size), f"fleet.{name}", given,
+                    f"one route index per vehicle ({self.size} entries, fleet.size) or none")
+        for vid in range(self.size):
+            start, end = self.routes_of(vid).start, self.routes_of(vid).stop
+            require(0 <= start < end <= self.num_routes, f"fleet.join/leave of vehicle {vid}", f"routes [{start}, {end})",
+                    f"0 <= join < leave <= fleet.num_routes ({self.num_routes})")
+        require(any(self.routes_of(v).start == 0 for v in range(self.size)), "fleet.join", list(self.join),
+                "at least one vehicle that starts at route 0")
+
+    def routes_of(self, vehicle_id: int) -> range:
+        """The route indices vehicle `vehicle_id` drives: [join, leave)."""
+        return range(int(self.join[vehicle_id]) if self.join else 0,
+                     int(self.leave[vehicle_id]) if self.leave else self.num_routes)
+
+    @property
+    def total_routes(self) -> int:
+        return sum(len(self.routes_of(v)) for v in range(self.size))
 
 
 @dataclass

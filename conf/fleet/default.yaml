@@ -4,3 +4,9 @@ size: 3
 num_routes: 4
 update_interval_s: 500.0
 checkpoint_every: 1
+# A fleet that changes while it runs, by route index, one entry per vehicle (docs/fleet.md,
+# "Joining and leaving"): join[i] = the route vehicle i joins at (from the current group policy),
+# leave[i] = the route it leaves at. E.g. fleet.size=3 fleet.join=[0,0,2] fleet.leave=[3,4,4].
+# Empty: every vehicle drives every route.
+join: []
+leave: []

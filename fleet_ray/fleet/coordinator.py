@@ -31,6 +31,7 @@ class Coordinator:
         self._contributions: dict[int, AgentContribution] = {}
         self._new = 0  # contributions / experience chunks since the last update
         self._experience: list[dict] = []  # handed to the learner by update(), never concurrently with learning
+        self._left: set[int] = set()  # vehicles that have left the fleet (fleet.leave)
         self.updates = 0
         self.learner: CoordinatorLearner = self.scheme.coordinator(cfg, init_policy, obs_space, action_space)
         self._published = self.learner.published()
@@ -38,12 +39,21 @@ class Coordinator:
     # ----- exchange -------------------------------------------------------------------------
     def submit(self, out: SegmentOutput) -> None:
         with self._lock:
+            if out.vehicle_id in self._left:  # a message still in flight when its vehicle left
+                return
             if out.contribution is not None:
                 self._contributions[out.vehicle_id] = out.contribution
                 self._new += 1
             if out.experience is not None:
                 self._experience.append(out.experience)
                 self._new += 1
+
+    def remove(self, vehicle_id: int) -> None:
+        """Vehicle `vehicle_id` has left the fleet: its contribution no longer weighs in any later
+        update, and anything it still sends is dropped."""
+        with self._lock:
+            self._left.add(vehicle_id)
+            self._contributions.pop(vehicle_id, None)
 
     def has_new(self) -> bool:
         return self._new > 0
@@ -82,9 +92,10 @@ class Coordinator:
 
     # ----- state ----------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {"learner": self.learner.state_dict(), "updates": self.updates}
+        return {"learner": self.learner.state_dict(), "updates": self.updates, "left": sorted(self._left)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.learner.load_state_dict(state["learner"])
         self.updates = int(state["updates"])
+        self._left = {int(v) for v in state.get("left", [])}
         self._published = self.learner.published()

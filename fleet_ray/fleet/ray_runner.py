@@ -83,6 +83,11 @@ class VehicleWorker:
     def routes_done(self) -> int:
         return self.vehicle.routes_done
 
+    def join(self, route_idx: int) -> int:
+        """Join the running fleet at route_idx from the newest published policy (fleet.join)."""
+        self.vehicle.join(self.exchange.latest(), route_idx)
+        return self.vehicle.routes_done
+
     def pid(self) -> int:
         return self.vehicle.pid()
 
@@ -114,6 +119,9 @@ class CoordinatorWorker:
         self.coordinator.submit(out)
         with self._new:
             self._new.notify_all()
+
+    def remove(self, vehicle_id: int) -> None:
+        self.coordinator.remove(vehicle_id)
 
     def latest_ref(self) -> tuple[int, list]:
         return self._ref
@@ -195,7 +203,7 @@ def check_fits(cfg: RunConfig, shares: tuple[float, float], have_cpus: float) ->
 
 def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_done: dict[int, int],
             on_route: Callable, on_coordinator: Callable) -> dict[str, float]:
-    """Drive the fleet on Ray until every vehicle has done cfg.fleet.num_routes.
+    """Drive the fleet on Ray until every vehicle has driven its routes (cfg.fleet.routes_of).
 
     Returns {"actor_restarts", "startup_s" (runtime + actors up), "loop_s" (training loop)}.
     """
@@ -220,9 +228,26 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
                   for i in range(cfg.fleet.size)}
         ray.get([a.routes_done.remote() for a in actors.values()])  # every actor constructed
         t_loop = time.perf_counter()
-        pending = {actors[i].run_route.remote(): i for i in actors if routes_done.get(i, 0) < cfg.fleet.num_routes}
+        # fleet.join / fleet.leave: vehicle i drives routes_of(i). A vehicle that joins at route s starts
+        # once every vehicle driving (joined, not yet gone) has finished s routes, as in the serial runner.
+        span = {i: cfg.fleet.routes_of(i) for i in actors}
+        done = {i: routes_done.get(i, 0) for i in actors}
+        waiting = {i for i in actors if done[i] < span[i].start}
+        pending = {actors[i].run_route.remote(): i for i in actors if i not in waiting and done[i] < span[i].stop}
         update_ref = coordinator.update.remote(1.0) if coordinator is not None else None
         restarts = 0
+
+        def admit_joiners() -> None:
+            driving = [done[i] for i in actors if i not in waiting and done[i] < span[i].stop]
+            progress = min(driving) if driving else cfg.fleet.num_routes
+            for i in sorted(waiting):
+                if span[i].start <= progress:
+                    waiting.discard(i)
+                    done[i] = ray.get(actors[i].join.remote(span[i].start))
+                    log.info("vehicle %d joins at route %d", i, span[i].start)
+                    pending[actors[i].run_route.remote()] = i
+
+        admit_joiners()
         while pending:
             ready, _ = ray.wait(list(pending) + ([update_ref] if update_ref is not None else []),
                                 num_returns=1, timeout=10.0)
@@ -239,12 +264,20 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
                     log.warning("vehicle %d actor died (%s); Ray restarts it from its checkpoint", vid,
                                 type(err).__name__)
                     resumed_at = _await_restart(actors[vid])
+                    if resumed_at < span[vid].start:  # it died before its first checkpoint: join again
+                        resumed_at = ray.get(actors[vid].join.remote(span[vid].start))
                     log.warning("vehicle %d is back at route %d", vid, resumed_at)
                     pending[actors[vid].run_route.remote()] = vid
                     continue
                 on_route(row, outs)
-                if row["route_idx"] + 1 < cfg.fleet.num_routes:
+                done[vid] = row["route_idx"] + 1
+                if done[vid] < span[vid].stop:
                     pending[actors[vid].run_route.remote()] = vid
+                elif done[vid] < cfg.fleet.num_routes:  # fleet.leave: it is gone from the group policy
+                    log.info("vehicle %d leaves after route %d", vid, row["route_idx"])
+                    if coordinator is not None:
+                        ray.get(coordinator.remove.remote(vid))
+                admit_joiners()
         if update_ref is not None:
             on_coordinator(ray.get(update_ref))
         return {"actor_restarts": restarts, "startup_s": t_loop - t0, "loop_s": time.perf_counter() - t_loop}

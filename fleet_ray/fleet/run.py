@@ -61,8 +61,9 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
     outputs = RunOutputs(cfg, run_dir)
     done = _routes_done(run_dir, cfg.fleet.size)
     outputs.keep_routes(done)
-    total = cfg.fleet.size * cfg.fleet.num_routes
-    bar = tqdm(total=total, initial=sum(min(d, cfg.fleet.num_routes) for d in done.values()), unit="route",
+    total = cfg.fleet.total_routes
+    bar = tqdm(total=total, initial=sum(len(range(cfg.fleet.routes_of(v).start, min(d, cfg.fleet.routes_of(v).stop)))
+                                        for v, d in done.items()), unit="route",
                desc=f"{cfg.algo} N={cfg.fleet.size}", disable=quiet, dynamic_ncols=True)
     ray_stats: dict[str, float] = {"actor_restarts": 0}
 
@@ -81,7 +82,7 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
                 found = coord_ckpt.load_latest()
                 if found is not None:
                     coordinator.load_state_dict(found[1])
-            run_serial(vehicles, coordinator, cfg.fleet.num_routes, on_route, outputs.on_coordinator,
+            run_serial(vehicles, coordinator, cfg.fleet, on_route, outputs.on_coordinator,
                        lambda c: coord_ckpt.save(c.updates, c.state_dict()))
         else:
             from fleet_ray.fleet.ray_runner import run_ray  # Ray stays at the edge

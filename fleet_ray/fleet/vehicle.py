@@ -64,6 +64,20 @@ class Vehicle:
         self.restored_from: int | None = self.restore()
         self._cursor = self.learner.buffer.total  # replay-buffer index up to which experience was sent
 
+    # ----- joining a running fleet (fleet.join) ----------------------------------------------
+    def join(self, published: GroupPolicy | None, route_idx: int) -> None:
+        """Join the fleet at route `route_idx`: a new truck gets the fleet's current controller (the
+        published policy, its own subgroup's) where its scheme reads one; otherwise the clone. The
+        anchor stays the common start. A vehicle restored from a checkpoint has joined already."""
+        if self.routes_done >= route_idx:
+            return
+        self.routes_done = route_idx
+        if published is not None and self.scheme.reads_published:
+            mine = published.for_vehicle(self.id)
+            self.learner.load_policy_weights(mine.weights)
+            if self.scheme.regularised_by_group:
+                self.group = mine
+
     # ----- one training route -------------------------------------------------------------
     def start_route(self, central: GroupPolicy | None = None) -> str:
         """Draw the next work shift; IMPALA schemes reset their policy to the central one."""
