@@ -57,6 +57,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--override", nargs="*", default=[])
     ap.add_argument("--out", default="")
+    ap.add_argument("--save", default="", help="also write the learned policy's weights here (torch.save)")
     args = ap.parse_args()
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = to_run_config(compose("config", overrides=[
@@ -89,6 +90,15 @@ def main() -> None:
                               for k, v in table[f"gear={gear_by} torque={torque_by}"]["rpm_bands"].items())
             print(f"gear {gear_by:8s} torque {torque_by:8s} " + "  ".join(f"{m} {e[m]:.4f}" for m in METRICS)
                   + f"\n    rpm band: steps/sq-error share  {bands}", file=sys.stderr, flush=True)
+    # The stochastic learned policy as it drives in training (its own generator), beside the greedy one:
+    # a soft gear head whose argmax never shifts may still shift soon enough when sampled.
+    vehicle.learner.act_rng = np.random.default_rng(12345)
+    trace = {}
+    e = evaluate(lambda o: vehicle.learner.act(o)[0], route, cfg.env, trace=trace)
+    table["stochastic learned"] = {m: float(e[m]) for m in METRICS} | rpm_bands(trace)
+    print("stochastic learned    " + "  ".join(f"{m} {e[m]:.4f}" for m in METRICS), file=sys.stderr, flush=True)
+    if args.save:
+        torch.save(vehicle.learner.policy_weights(), args.save)
     result = {"benchmark": "policy_split", "routes": args.routes, "seed": args.seed, "overrides": args.override,
               "eval_route": route.name, "command": " ".join(["python", "benchmarks/policy_split.py"] + sys.argv[1:]),
               "results": table}

@@ -10,7 +10,7 @@ import torch
 from fleet_ray.config import FleetConfig
 from fleet_ray.fleet.run import run
 from fleet_ray.validation import ConfigError
-from tests.fleet_config import tiny_config
+from fleet_config import tiny_config
 
 # Vehicle 2 joins at route 1, vehicle 0 leaves after route 1 (at route 2); vehicle 1 drives all three.
 EXPECTED_ROWS = [(0, 0), (0, 1), (1, 0), (1, 1), (1, 2), (2, 1), (2, 2)]

@@ -13,7 +13,7 @@ from fleet_ray.routes import build_scenario
 from fleet_ray.routes.config import ScenarioConfig
 from fleet_ray.sharing import GroupPolicyLearner, SharingConfig
 from fleet_ray.sharing.subgroup import SubgroupLearner, kmeans, route_features
-from tests.test_group_learner import ACT, OBS, random_contribution
+from test_group_learner import ACT, OBS, random_contribution
 
 HIDDEN = [16, 16]
 CFG = SharingConfig(regression_iterations=4, states_per_agent=24, num_action_samples=4, minibatch_size=0)
