@@ -27,6 +27,8 @@ def verdicts(run: dict, ref: dict) -> dict:
     max_shifts = max(v["shifts_per_km"] for r in learned for v in r["vehicles"])
     last = learned[-5:]
     last5 = {m: float(np.mean([r[m]["mean"] for r in last])) for m in ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")}
+    # Spread across vehicles: each vehicle's last-5 mean reward/step, max - min over the fleet.
+    per_vehicle = np.mean([[v["reward_per_step"] for v in r["vehicles"]] for r in last], axis=0)
     band = {m: (float(min(v[m] for r in last for v in r["vehicles"])), float(max(v[m] for r in last for v in r["vehicles"])))
             for m in last5}
     half = shipped["reward_per_step"] + 0.5 * (tuned["reward_per_step"] - shipped["reward_per_step"])
@@ -34,6 +36,7 @@ def verdicts(run: dict, ref: dict) -> dict:
     return {
         "scheme": run["scheme"], "seed": run["seed"], "routes": len(learned),
         "start_reward_mean": start["reward_per_step"]["mean"], "last5": last5, "last5_vehicle_range": band,
+        "last5_vehicle_spread": float(per_vehicle.max() - per_vehicle.min()),
         "worst_vehicle_drop_from_start": worst_drop, "max_vehicle_shifts_per_km": max_shifts,
         "no_collapse": bool(worst_drop >= -0.02 and max_shifts <= 3.0 * shipped["shifts_per_km"]),
         "fraction_of_headroom_closed": closed,
@@ -49,6 +52,8 @@ def main() -> None:
     ap.add_argument("--routes", type=int, default=0,
                     help="judge only the first N learned routes of each run (0: all); a longer run of the same "
                          "seed and settings is deterministic, so its first N routes are the N-route run")
+    ap.add_argument("--by-scheme", action="store_true",
+                    help="also a table per scheme over its seeds: mean [min, max over seeds] of the last-5 figures")
     args = ap.parse_args()
     out, ref = [], None
     for f in args.files:
@@ -73,6 +78,17 @@ def main() -> None:
               f"[{b['reward_per_step'][0]:.4f}, {b['reward_per_step'][1]:.4f}] | {l5['mpg']:.2f} | {l5['accel_rmse']:.3f} | "
               f"{l5['shifts_per_km']:.2f} | {100 * v['fraction_of_headroom_closed']:.0f} % | {v['worst_vehicle_drop_from_start']:+.4f} | "
               f"{v['max_vehicle_shifts_per_km']:.2f} | {'yes' if v['no_collapse'] else 'NO'} | {'yes' if v['improvement'] else 'no'} |")
+    if args.by_scheme:
+        print("\n| scheme | seeds | last 5: reward/step | spread across vehicles | MPG | accel RMSE | shifts/km | headroom closed |")
+        print("|---|---|---|---|---|---|---|---|")
+        fmt = lambda xs, f: f"{np.mean(xs):{f}} [{np.min(xs):{f}}, {np.max(xs):{f}}]"  # noqa: E731
+        for scheme in dict.fromkeys(v["scheme"] for v in out):
+            runs = [v for v in out if v["scheme"] == scheme]
+            col = lambda m: [v["last5"][m] for v in runs]  # noqa: E731
+            print(f"| {scheme} | {', '.join(str(v['seed']) for v in runs)} | {fmt(col('reward_per_step'), '.4f')} | "
+                  f"{fmt([v['last5_vehicle_spread'] for v in runs], '.4f')} | {fmt(col('mpg'), '.2f')} | "
+                  f"{fmt(col('accel_rmse'), '.3f')} | {fmt(col('shifts_per_km'), '.2f')} | "
+                  f"{fmt([100 * v['fraction_of_headroom_closed'] for v in runs], '.0f')} % |")
 
 
 if __name__ == "__main__":

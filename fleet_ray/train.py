@@ -61,6 +61,9 @@ def main(cfg: DictConfig) -> dict:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
         return _fleet_run()(run_cfg, run_dir)
+    except KeyboardInterrupt as exc:  # SIGINT / SIGTERM: the folder is consistent, resume=true continues it
+        print(f"fleet-ray-train: {exc}", file=sys.stderr)
+        sys.exit(130)
     except ConfigError as exc:  # inputs the fleet rejects (e.g. a non-fresh run folder, a bad route file)
         _discard_if_only_hydra(run_dir)
         print(f"fleet-ray-train: {exc}", file=sys.stderr)

@@ -10,11 +10,15 @@ from __future__ import annotations
 import logging
 import re
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 
 from fleet_ray.atomic import write_atomic
+
+if TYPE_CHECKING:
+    from fleet_ray.agents.bc import StartingPoint
 
 log = logging.getLogger(__name__)
 _NAME = re.compile(r"^ckpt_(\d{6})\.pt$")
@@ -64,3 +68,19 @@ class CheckpointDir:
             except CheckpointError as err:
                 log.warning("%s; falling back to the previous checkpoint", err)
         return None
+
+
+def save_start(start: "StartingPoint", path: Path) -> None:
+    """The common starting point in the run folder, so actors (re)start from a file every node reads
+    rather than from an object-store argument that may be lost with its owner (docs/fleet.md)."""
+    save_atomic({"policy": start.policy, "critic": start.critic, "critic_opt": start.critic_opt,
+                 "experience": {k: torch.as_tensor(np.asarray(v)) for k, v in start.experience.items()},
+                 "report": {k: v for k, v in start.report.items() if isinstance(v, (int, float, str, bool))}}, path)
+
+
+def load_start(path: Path) -> "StartingPoint":
+    from fleet_ray.agents.bc import StartingPoint
+
+    s = load(Path(path))
+    return StartingPoint(s["policy"], s["critic"], {k: v.numpy() for k, v in s["experience"].items()}, s["report"],
+                         s["critic_opt"])

@@ -9,6 +9,8 @@ crash (`max_restarts`) and reload their last checkpoint; the driver re-submits t
 from __future__ import annotations
 
 import logging
+import os
+import signal
 import threading
 import time
 from pathlib import Path
@@ -21,7 +23,7 @@ from ray.exceptions import ActorUnavailableError, RayActorError
 from fleet_ray.atomic import write_text_atomic
 from fleet_ray.config import RayConfig, RunConfig
 from fleet_ray.core import GroupPolicy
-from fleet_ray.fleet.checkpoint import CheckpointDir
+from fleet_ray.fleet.checkpoint import CheckpointDir, load_start, save_start
 from fleet_ray.fleet.coordinator import Coordinator
 from fleet_ray.core import SegmentOutput
 from fleet_ray.fleet.vehicle import Vehicle
@@ -35,46 +37,88 @@ def init_ray(rc: RayConfig) -> bool:
     """Start (local) or join (cluster) a Ray runtime; True when this call started it."""
     if ray.is_initialized():
         return False
+    # Ray's core worker installs its own SIGTERM handler (it exits at once); the driver's (fleet/run.py:
+    # stop cleanly, flush the outputs) is put back after ray.init.
+    sigterm = signal.getsignal(signal.SIGTERM)
+    try:
+        _ray_init(rc)
+    finally:
+        if callable(sigterm) and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, sigterm)
+    return True
+
+
+def _ray_init(rc: RayConfig) -> None:
     if rc.mode == "cluster":
         ray.init(address=rc.address, log_to_driver=True)
     else:  # embedded, loopback only; token authentication stays on (Ray's default)
         ray.init(include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=True,
                  configure_logging=True, logging_level=logging.WARNING)
-    return True
 
 
 class _RayExchange:
-    """A vehicle's view of the coordinator actor; pulls a version's weights once."""
+    """A vehicle's view of the coordinator actor; pulls a version's weights once.
+
+    While the coordinator is down (restarting from its checkpoint) the vehicle keeps driving and
+    learning with the last group policy it holds: a call that fails or does not answer within
+    COORDINATOR_WAIT_S falls back to it, and a message that could not be delivered is counted as
+    dropped (never half-applied: the coordinator takes a contribution whole or not at all)."""
+
+    COORDINATOR_WAIT_S = 2.0
 
     def __init__(self, coordinator: Any):
         self.coordinator = coordinator
         self._cached: GroupPolicy | None = None
         self._pending: list = []
+        self.dropped = 0
+
+    def _ask(self, call: Any) -> Any:
+        try:
+            return ray.get(call, timeout=self.COORDINATOR_WAIT_S)
+        except (RayActorError, ActorUnavailableError, ray.exceptions.GetTimeoutError):
+            return None
 
     def latest(self) -> GroupPolicy | None:
         if self.coordinator is None:
             return None
-        version, ref = ray.get(self.coordinator.latest_ref.remote())
-        if self._cached is None or version > self._cached.version:
-            self._cached = ray.get(ref[0])
+        answer = self._ask(self.coordinator.latest_ref.remote())
+        if answer is not None:
+            version, ref = answer
+            if self._cached is None or version > self._cached.version:
+                policy = self._ask(ref[0])
+                self._cached = policy if policy is not None else self._cached
         return self._cached
 
     def latest_version(self) -> int:
-        return -1 if self.coordinator is None else ray.get(self.coordinator.latest_version.remote())
+        if self.coordinator is None:
+            return -1
+        version = self._ask(self.coordinator.latest_version.remote())
+        return version if version is not None else (self._cached.version if self._cached is not None else -1)
 
     def submit(self, out: SegmentOutput) -> None:
         if self.coordinator is None or (out.contribution is None and out.experience is None):
             return
-        ray.wait(self._pending)  # at most one message in flight per vehicle
+        self._settle()  # at most one message in flight per vehicle
         self._pending = [self.coordinator.submit.remote(out)]
+
+    def _settle(self) -> None:
+        if not self._pending:
+            return
+        ray.wait(self._pending)
+        try:
+            ray.get(self._pending[0])
+        except (RayActorError, ActorUnavailableError):
+            self.dropped += 1  # the coordinator died before it took the message
+        self._pending = []
 
 
 class VehicleWorker:
     """Actor body: a Vehicle with its own torch thread count and a coordinator handle."""
 
-    def __init__(self, vehicle_id: int, cfg: RunConfig, start: Any, checkpoint_dir: str, coordinator: Any):
+    def __init__(self, vehicle_id: int, cfg: RunConfig, start_file: str, checkpoint_dir: str, coordinator: Any):
         torch.set_num_threads(cfg.agent.torch_threads)
-        self.vehicle = Vehicle(vehicle_id, cfg, start, checkpoint_dir)
+        # The common start comes from the run folder (a restart needs nothing from the object store).
+        self.vehicle = Vehicle(vehicle_id, cfg, load_start(Path(start_file)), checkpoint_dir)
         self.exchange = _RayExchange(coordinator)
         # Which process holds this vehicle now (operators, and the crash-recovery test, read it).
         pid_file = Path(checkpoint_dir) / "actor.pid"
@@ -91,6 +135,11 @@ class VehicleWorker:
     def pid(self) -> int:
         return self.vehicle.pid()
 
+    def dropped_messages(self) -> int:
+        """Messages to the coordinator lost while it was down (counted, never half-applied)."""
+        self.exchange._settle()
+        return self.exchange.dropped
+
     def run_route(self) -> tuple[dict, list[SegmentOutput]]:
         row, outs = self.vehicle.run_route(self.exchange)
         for o in outs:  # the payloads already went to the coordinator
@@ -101,15 +150,19 @@ class VehicleWorker:
 class CoordinatorWorker:
     """Actor body: a Coordinator that publishes each version once and checkpoints itself."""
 
-    def __init__(self, cfg: RunConfig, init_policy: dict, obs_space, action_space, checkpoint_dir: str):
+    def __init__(self, cfg: RunConfig, start_file: str, obs_space, action_space, checkpoint_dir: str):
         torch.set_num_threads(cfg.sharing.torch_threads)
-        self.coordinator = Coordinator(cfg, init_policy, obs_space, action_space)
+        self.coordinator = Coordinator(cfg, load_start(Path(start_file)).policy, obs_space, action_space)
         self.ckpt = CheckpointDir(Path(checkpoint_dir))
-        found = self.ckpt.load_latest()
+        found = self.ckpt.load_latest()  # a restarted coordinator continues from its last update
         if found is not None:
             self.coordinator.load_state_dict(found[1])
         self._new = threading.Condition()
         self._publish()
+        write_text_atomic(Path(checkpoint_dir) / "actor.pid", str(os.getpid()))
+
+    def pid(self) -> int:
+        return os.getpid()
 
     def _publish(self) -> None:
         policy = self.coordinator.latest()
@@ -135,17 +188,19 @@ class CoordinatorWorker:
             self._new.wait_for(self.coordinator.has_new, timeout=wait_s)
         diag = self.coordinator.update()
         if diag is not None:
-            self._publish()
+            # Checkpoint first, then publish: a version a vehicle has seen is always on disk, so a
+            # restarted coordinator never publishes that version number again.
             self.ckpt.save(self.coordinator.updates, self.coordinator.state_dict())
+            self._publish()
         return diag
 
 
-def _await_restart(actor: Any, timeout_s: float = 300.0) -> int:
-    """Block until a restarted actor answers again (it reloads its checkpoint on the way)."""
+def _await_restart(actor: Any, timeout_s: float = 300.0, probe: str = "routes_done") -> int:
+    """Block until a restarted actor answers `probe` again (it reloads its checkpoint on the way)."""
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            return ray.get(actor.routes_done.remote(), timeout=60)
+            return ray.get(getattr(actor, probe).remote(), timeout=60)
         except (ActorUnavailableError, ray.exceptions.GetTimeoutError):
             pass
         except RayActorError:  # dead for good (restarts used up) or still going down
@@ -154,6 +209,15 @@ def _await_restart(actor: Any, timeout_s: float = 300.0) -> int:
         if time.monotonic() > deadline:
             raise TimeoutError(f"actor did not come back within {timeout_s:.0f} s")
         time.sleep(0.5)
+
+
+def _call_surviving_restart(actor: Any, method: str, *args: Any) -> Any:
+    """actor.method(*args), called again once if the actor was restarting when it was first called."""
+    try:
+        return ray.get(getattr(actor, method).remote(*args))
+    except RayActorError:
+        _await_restart(actor, probe="latest_version")
+        return ray.get(getattr(actor, method).remote(*args))
 
 
 DEFAULT_CPU_SHARE = 0.1  # per vehicle and for the coordinator, where the runtime has room
@@ -216,15 +280,19 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
         if have is not None:
             check_fits(cfg, (cpu_vehicle, cpu_coord), have)
         log.info("CPU shares: %g per vehicle, %g for the coordinator", cpu_vehicle, cpu_coord)
+        # Actors take the common start from this file, not as an object-store argument: Ray warns that a
+        # restart fails once such an argument is lost, and on a cluster the run folder is the storage
+        # every node reaches (docs/usage.md).
+        start_file = run_dir / "checkpoints" / "start.pt"
+        save_start(start, start_file)
         coordinator = None
         if scheme(cfg.algo).has_coordinator:
-            coordinator = ray.remote(num_cpus=cpu_coord, num_gpus=rc.num_gpus_coordinator,
-                                     max_concurrency=8)(CoordinatorWorker).remote(
-                cfg, start.policy, spaces[0], spaces[1], str(run_dir / "checkpoints" / "coordinator"))
+            coordinator = ray.remote(num_cpus=cpu_coord, num_gpus=rc.num_gpus_coordinator, max_concurrency=8,
+                                     max_restarts=rc.max_restarts, max_task_retries=0)(CoordinatorWorker).remote(
+                cfg, str(start_file), spaces[0], spaces[1], str(run_dir / "checkpoints" / "coordinator"))
         actor_cls = ray.remote(num_cpus=cpu_vehicle, num_gpus=rc.num_gpus_per_vehicle,
                                max_restarts=rc.max_restarts, max_task_retries=0)(VehicleWorker)
-        start_ref = ray.put(start)  # one object for the whole fleet (policy, critic, experience)
-        actors = {i: actor_cls.remote(i, cfg, start_ref, str(run_dir / "checkpoints" / f"vehicle_{i}"), coordinator)
+        actors = {i: actor_cls.remote(i, cfg, str(start_file), str(run_dir / "checkpoints" / f"vehicle_{i}"), coordinator)
                   for i in range(cfg.fleet.size)}
         ray.get([a.routes_done.remote() for a in actors.values()])  # every actor constructed
         t_loop = time.perf_counter()
@@ -235,7 +303,7 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
         waiting = {i for i in actors if done[i] < span[i].start}
         pending = {actors[i].run_route.remote(): i for i in actors if i not in waiting and done[i] < span[i].stop}
         update_ref = coordinator.update.remote(1.0) if coordinator is not None else None
-        restarts = 0
+        restarts = coordinator_restarts = 0
 
         def admit_joiners() -> None:
             driving = [done[i] for i in actors if i not in waiting and done[i] < span[i].stop]
@@ -253,7 +321,14 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
                                 num_returns=1, timeout=10.0)
             for ref in ready:
                 if update_ref is not None and ref == update_ref:
-                    on_coordinator(ray.get(ref))
+                    try:
+                        on_coordinator(ray.get(ref))
+                    except RayActorError as err:
+                        coordinator_restarts += 1
+                        log.warning("coordinator died (%s); Ray restarts it from its checkpoint; vehicles keep "
+                                    "driving with the group policy they hold", type(err).__name__)
+                        version = _await_restart(coordinator, probe="latest_version")
+                        log.warning("coordinator is back at group version %d", version)
                     update_ref = coordinator.update.remote(1.0)
                     continue
                 vid = pending.pop(ref)
@@ -276,11 +351,18 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
                 elif done[vid] < cfg.fleet.num_routes:  # fleet.leave: it is gone from the group policy
                     log.info("vehicle %d leaves after route %d", vid, row["route_idx"])
                     if coordinator is not None:
-                        ray.get(coordinator.remove.remote(vid))
+                        _call_surviving_restart(coordinator, "remove", vid)
                 admit_joiners()
         if update_ref is not None:
-            on_coordinator(ray.get(update_ref))
-        return {"actor_restarts": restarts, "startup_s": t_loop - t0, "loop_s": time.perf_counter() - t_loop}
+            try:
+                on_coordinator(ray.get(update_ref))
+            except RayActorError:  # died during the last update: that update is lost, the run is not
+                coordinator_restarts += 1
+        dropped = sum(ray.get([a.dropped_messages.remote() for a in actors.values()]))
+        if dropped:
+            log.warning("%d vehicle messages were dropped while the coordinator was down", dropped)
+        return {"actor_restarts": restarts, "coordinator_restarts": coordinator_restarts, "dropped_messages": dropped,
+                "startup_s": t_loop - t0, "loop_s": time.perf_counter() - t_loop}
     finally:
         if started:
             ray.shutdown()

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -24,13 +26,29 @@ from fleet_ray.validation import ConfigError
 log = logging.getLogger(__name__)
 
 
-def _routes_done(run_dir: Path, fleet_size: int) -> dict[int, int]:
-    """Routes each vehicle's newest readable checkpoint holds (its file index)."""
-    done = {}
+class RunInterrupted(KeyboardInterrupt):
+    """The run stopped on SIGINT / SIGTERM with its folder consistent (resume=true continues it)."""
+
+    def __init__(self, run_dir: str, rows: int, total: int):
+        super().__init__(f"run_dir={run_dir!r}: interrupted after {rows} of {total} routes; continue it with "
+                         "resume=true")
+        self.run_dir, self.rows, self.total = run_dir, rows, total
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+
+def _routes_done(run_dir: Path, fleet_size: int) -> tuple[dict[int, int], dict[int, dict]]:
+    """Routes each vehicle's newest readable checkpoint holds (its file index), and the metrics row of
+    the last of them that the checkpoint carries."""
+    done, last_rows = {}, {}
     for i in range(fleet_size):
         found = CheckpointDir(run_dir / "checkpoints" / f"vehicle_{i}").load_latest()
         done[i] = found[0] if found else 0
-    return done
+        if found and found[1].get("last_row"):
+            last_rows[i] = dict(found[1]["last_row"])
+    return done, last_rows
 
 
 def initial_policy(cfg: RunConfig) -> StartingPoint:
@@ -59,8 +77,12 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
     spaces = (probe.observation_space, probe.action_space)
 
     outputs = RunOutputs(cfg, run_dir)
-    done = _routes_done(run_dir, cfg.fleet.size)
+    done, last_rows = _routes_done(run_dir, cfg.fleet.size)
     outputs.keep_routes(done)
+    have = {(r["vehicle"], r["route_idx"]) for r in outputs.metrics.rows}
+    for v, row in last_rows.items():  # stopped between a checkpoint and its row: the row is in the checkpoint
+        if (v, done[v] - 1) not in have and row.get("route_idx") == done[v] - 1:
+            outputs.on_route(row, [])
     total = cfg.fleet.total_routes
     bar = tqdm(total=total, initial=sum(len(range(cfg.fleet.routes_of(v).start, min(d, cfg.fleet.routes_of(v).stop)))
                                         for v, d in done.items()), unit="route",
@@ -72,6 +94,13 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
         bar.update(1)
         bar.set_postfix(reward=f"{row['reward_per_step']:.3f}", mpg=f"{row['mpg']:.2f}")
 
+    # SIGTERM (`ray job stop`, a preempted head, `kill`) takes the same way out as Ctrl-C: the tables
+    # are flushed as they go, TensorBoard and the summary are closed below, every checkpoint on disk
+    # is whole (atomic writes), and resume=true continues to the rows of an uninterrupted run.
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    interrupted = None
     try:
         if cfg.ray.mode == "serial":
             vehicles = [Vehicle(i, cfg, start, ckpt_root / f"vehicle_{i}") for i in range(cfg.fleet.size)]
@@ -88,10 +117,17 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
             from fleet_ray.fleet.ray_runner import run_ray  # Ray stays at the edge
 
             ray_stats = run_ray(cfg, run_dir, start, spaces, done, on_route, outputs.on_coordinator)
+    except KeyboardInterrupt as exc:
+        interrupted = exc
     finally:
         bar.close()
-    summary = outputs.finish({**ray_stats, "bc": {k: v for k, v in bc_report.items()
-                                                                   if isinstance(v, (int, float, str))}})
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    summary = outputs.finish({**ray_stats, "interrupted": interrupted is not None,
+                              "bc": {k: v for k, v in bc_report.items() if isinstance(v, (int, float, str))}})
+    if interrupted is not None:
+        log.warning("run interrupted after %d of %d routes; continue it with resume=true", summary["rows"], total)
+        raise RunInterrupted(str(run_dir), summary["rows"], total) from interrupted
     if not quiet:
         print(summary_table(summary))
     return summary

@@ -57,6 +57,7 @@ class Vehicle:
         self.routes_done = 0
         self.sim_time_s = 0.0
         self.group: GroupPolicy | None = None
+        self.last_row: dict[str, Any] = {}  # the metrics row of the last finished route
         self.updates = 0
         self.collisions = 0
         self._ckpt = CheckpointDir(Path(checkpoint_dir)) if checkpoint_dir else None
@@ -155,6 +156,10 @@ class Vehicle:
                    policy_lag=max(0, latest_version - used) if used >= 0 else 0)
         self.routes_done += 1
         self._env = None
+        # The row travels in the checkpoint too: a driver stopped after the checkpoint was written but
+        # before it wrote the row gets it back on resume (fleet_ray/fleet/run.py).
+        self.last_row = {k: v.item() if isinstance(v, np.generic) else v for k, v in row.items()
+                         if isinstance(v, (int, float, str, np.generic))}
         if self._ckpt is not None and self.routes_done % self.cfg.fleet.checkpoint_every == 0:
             self._ckpt.save(self.routes_done, self.state_dict())
         return row
@@ -185,6 +190,7 @@ class Vehicle:
             "sim_time_s": self.sim_time_s, "updates": self.updates, "collisions": self.collisions,
             "rng": rng_state_out(self.rng),
             "group": None if self.group is None else {"version": self.group.version, "weights": self.group.weights},
+            "last_row": dict(self.last_row),
         }
         if hasattr(self.learner, "buffer") and hasattr(self.learner.buffer, "state_dict"):
             state["buffer"] = self.learner.buffer.state_dict()
@@ -200,6 +206,7 @@ class Vehicle:
         self.collisions = int(state["collisions"])
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = rng_state_in(state["rng"])
+        self.last_row = dict(state.get("last_row", {}))
         g = state["group"]
         self.group = None if g is None else GroupPolicy(int(g["version"]), dict(g["weights"]))
 

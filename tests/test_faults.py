@@ -1,0 +1,118 @@
+"""Faults a fleet run meets, on a real local Ray runtime: the coordinator killed mid-run, the driver
+stopped by SIGINT / SIGTERM and resumed."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from fleet_ray.fleet.run import run
+from fleet_config import tiny_config
+
+
+@pytest.fixture(scope="module")
+def ray_runtime():
+    import ray
+
+    from fleet_ray.config import RayConfig
+    from fleet_ray.fleet.ray_runner import init_ray
+
+    init_ray(RayConfig(mode="local"))
+    yield ray
+    ray.shutdown()
+
+
+def _kill_when(path: Path, pid_file: Path, killed: dict, timeout_s: float = 240.0) -> None:
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        if path.exists() and pid_file.exists():
+            pid = int(pid_file.read_text())
+            os.kill(pid, signal.SIGKILL)
+            killed["pid"] = pid
+            return
+        time.sleep(0.05)
+
+
+def test_killed_coordinator_is_restarted_from_its_checkpoint_and_the_run_completes(tmp_path, bc_cache, ray_runtime):
+    cfg = tiny_config("shared", bc_cache, mode="local", num_routes=4)
+    coord = tmp_path / "checkpoints" / "coordinator"
+    killed: dict = {}
+    t = threading.Thread(target=_kill_when, args=(coord / "ckpt_000003.pt", coord / "actor.pid", killed), daemon=True)
+    t.start()
+    summary = run(cfg, tmp_path, quiet=True)
+    t.join(timeout=5)
+    assert "pid" in killed
+    m = pd.read_parquet(tmp_path / "metrics.parquet")
+    assert sorted(zip(m.vehicle, m.route_idx)) == [(v, r) for v in range(2) for r in range(4)]
+    assert summary["coordinator_restarts"] >= 1 and summary["actor_restarts"] == 0
+    assert int((coord / "actor.pid").read_text()) != killed["pid"]
+    for _, rows in m.sort_values("route_idx").groupby("vehicle"):  # versions never go back across the restart
+        assert rows.group_version.is_monotonic_increasing
+    # The restarted coordinator went on from its checkpoint: its newest checkpoint is past the kill.
+    assert max(int(p.stem.split("_")[1]) for p in coord.glob("ckpt_*.pt")) > 3
+    assert m.group_version.max() > 3
+
+
+def _train(run_dir: Path, bc_cache: Path, *extra: str) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-m", "fleet_ray.train", "preset=smoke", "ray=local", f"bc_cache_dir={bc_cache}",
+                             "fleet.num_routes=4", f"hydra.run.dir={run_dir}", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_driver_interrupt_leaves_a_consistent_folder_and_resume_completes_it(sig, tmp_path, bc_cache):
+    run_dir = tmp_path / "run"
+    proc = _train(run_dir, bc_cache)
+    first = run_dir / "checkpoints" / "vehicle_0" / "ckpt_000001.pt"
+    deadline = time.time() + 240
+    while not first.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.1)
+    assert first.exists(), proc.communicate()[1][-3000:]
+    t_signal = time.time()
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-3000:]
+    assert time.time() - t_signal < 60  # stops within seconds, not at the end of the run
+    assert "continue it with resume=true" in err
+    # Everything on disk is readable: the tables, TensorBoard, the summary, every checkpoint.
+    m = pd.read_parquet(run_dir / "metrics.parquet")
+    assert len(m) < 8 and not m.duplicated(["vehicle", "route_idx"]).any()
+    assert json.loads((run_dir / "summary.json").read_text())["interrupted"] is True
+    assert any((run_dir / "tb").rglob("events.out.tfevents.*"))
+    import torch
+    for ckpt in (run_dir / "checkpoints").rglob("ckpt_*.pt"):
+        torch.load(ckpt, weights_only=True)
+    resumed = _train(run_dir, bc_cache, "resume=true")
+    out, err = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, err[-3000:]
+    m = pd.read_parquet(run_dir / "metrics.parquet")
+    assert sorted(zip(m.vehicle, m.route_idx)) == [(v, r) for v in range(2) for r in range(4)]
+    assert json.loads((run_dir / "summary.json").read_text())["interrupted"] is False
+
+
+def test_a_row_lost_between_checkpoint_and_table_comes_back_on_resume(tmp_path, bc_cache):
+    """The driver can stop after a vehicle checkpointed a route but before it wrote that route's row
+    (on Ray they are written by different processes): the checkpoint carries the row."""
+    import dataclasses
+
+    from fleet_ray.logging.writers import METRIC_COLUMNS, ParquetTable
+
+    cfg = tiny_config("individual", bc_cache)
+    run(cfg, tmp_path, quiet=True)
+    table = ParquetTable(tmp_path / "metrics.parquet", METRIC_COLUMNS, ParquetTable.read_rows(tmp_path / "metrics.parquet"))
+    before = {(r["vehicle"], r["route_idx"]): r["reward_per_step"] for r in table.rows}
+    table.rows = [r for r in table.rows if (r["vehicle"], r["route_idx"]) != (1, 1)]
+    table.flush()
+    summary = run(dataclasses.replace(cfg, resume=True), tmp_path, quiet=True)
+    m = pd.read_parquet(tmp_path / "metrics.parquet")
+    assert sorted(zip(m.vehicle, m.route_idx)) == sorted(before) and summary["rows"] == 4
+    assert m[(m.vehicle == 1) & (m.route_idx == 1)].reward_per_step.item() == before[(1, 1)]
