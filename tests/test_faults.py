@@ -116,3 +116,110 @@ def test_a_row_lost_between_checkpoint_and_table_comes_back_on_resume(tmp_path, 
     m = pd.read_parquet(tmp_path / "metrics.parquet")
     assert sorted(zip(m.vehicle, m.route_idx)) == sorted(before) and summary["rows"] == 4
     assert m[(m.vehicle == 1) & (m.route_idx == 1)].reward_per_step.item() == before[(1, 1)]
+
+
+def test_chaos_run_with_a_seeded_schedule_of_kills_completes_with_every_row_once(tmp_path, bc_cache, ray_runtime):
+    """At least 10 SIGKILLs, vehicles and the coordinator drawn by a seeded generator, over a shared run:
+    it completes with every (vehicle, route) row exactly once and every checkpoint readable."""
+    import dataclasses
+
+    import numpy as np
+    import torch
+
+    cfg = tiny_config("shared", bc_cache, mode="local", num_routes=8)
+    cfg = dataclasses.replace(cfg, ray=dataclasses.replace(cfg.ray, max_restarts=30))
+    ckpt = tmp_path / "checkpoints"
+    owners = ["vehicle_0", "vehicle_1", "coordinator"]
+    rng = np.random.default_rng(2026)
+    kills: list[tuple[str, int]] = []
+    stop = threading.Event()
+
+    def chaos():
+        while not (ckpt / "vehicle_0" / "ckpt_000001.pt").exists() and not stop.is_set():
+            time.sleep(0.05)
+        last_pid: dict[str, int] = {}
+        while len(kills) < 12 and not stop.is_set():
+            time.sleep(float(rng.uniform(1.0, 3.0)))
+            owner = owners[int(rng.integers(len(owners)))]
+            pid_file = ckpt / owner / "actor.pid"
+            try:
+                pid = int(pid_file.read_text())
+            except (OSError, ValueError):
+                continue
+            if last_pid.get(owner) == pid:  # not back yet from the last kill
+                continue
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                continue
+            last_pid[owner] = pid
+            kills.append((owner, pid))
+
+    t = threading.Thread(target=chaos, daemon=True)
+    t.start()
+    summary = run(cfg, tmp_path, quiet=True)
+    stop.set()
+    t.join(timeout=5)
+    print(f"chaos: {len(kills)} kills {kills}; restarts: vehicles {summary['actor_restarts']}, coordinator "
+          f"{summary['coordinator_restarts']}; dropped {summary['dropped_messages']}; longest recovery "
+          f"{summary['max_recovery_s']:.1f} s; wall {summary['loop_s']:.0f} s")
+    assert len(kills) >= 10, kills
+    assert {o for o, _ in kills} >= {"coordinator"} and len({o for o, _ in kills}) >= 2
+    m = pd.read_parquet(tmp_path / "metrics.parquet")
+    assert sorted(zip(m.vehicle, m.route_idx)) == [(v, r) for v in range(2) for r in range(8)]
+    assert summary["actor_restarts"] + summary["coordinator_restarts"] >= 1
+    for path in ckpt.rglob("ckpt_*.pt"):
+        torch.load(path, weights_only=True)
+    for _, rows in m.sort_values("route_idx").groupby("vehicle"):
+        assert rows.group_version.is_monotonic_increasing
+
+
+def test_a_worker_node_removed_mid_run_its_vehicles_come_back_on_the_others(tmp_path, bc_cache):
+    """Three nodes on this machine (ray.cluster_utils.Cluster): a head without CPUs for actors and two
+    workers. The worker holding vehicle 0 is removed once vehicle 0 has checkpointed; its actors are
+    recreated on the surviving worker from their checkpoints and the driver re-submits their routes."""
+    import ray
+    import ray._private.services as services
+    from ray.cluster_utils import Cluster
+    from ray.util.state import list_actors
+
+    if ray.is_initialized():  # this test brings its own multi-node runtime
+        ray.shutdown()
+    # This sandbox's default address is not reachable from itself; every node stays on loopback.
+    original = services.get_node_ip_address
+    services.get_node_ip_address = lambda address=None: "127.0.0.1"
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "node_ip_address": "127.0.0.1"})
+    workers = [cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1") for _ in range(2)]
+    removed: dict = {}
+    try:
+        ray.init(address=cluster.address)
+        cfg = tiny_config("shared", bc_cache, mode="local", num_routes=4)
+
+        def remove_node_of_vehicle_0():
+            pid_file = tmp_path / "checkpoints" / "vehicle_0" / "actor.pid"
+            first = tmp_path / "checkpoints" / "vehicle_0" / "ckpt_000001.pt"
+            deadline = time.time() + 240
+            while time.time() < deadline and not (first.exists() and pid_file.exists()):
+                time.sleep(0.05)
+            pid = int(pid_file.read_text())
+            node = next(a.node_id for a in list_actors(filters=[("class_name", "=", "VehicleWorker")], detail=True)
+                        if a.pid == pid and a.state == "ALIVE")
+            worker = next(w for w in workers if w.node_id == node)
+            removed["actors"] = sum(a.node_id == node for a in list_actors(filters=[("state", "=", "ALIVE")]))
+            cluster.remove_node(worker)
+            removed["node"] = node
+
+        t = threading.Thread(target=remove_node_of_vehicle_0, daemon=True)
+        t.start()
+        summary = run(cfg, tmp_path, quiet=True)
+        t.join(timeout=5)
+        assert "node" in removed
+        m = pd.read_parquet(tmp_path / "metrics.parquet")
+        assert sorted(zip(m.vehicle, m.route_idx)) == [(v, r) for v in range(2) for r in range(4)]
+        assert summary["actor_restarts"] + summary["coordinator_restarts"] >= 1
+        alive = list_actors(filters=[("state", "=", "ALIVE")])
+        assert all(a.node_id != removed["node"] for a in alive)
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+        services.get_node_ip_address = original

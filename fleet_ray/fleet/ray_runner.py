@@ -304,6 +304,7 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
         pending = {actors[i].run_route.remote(): i for i in actors if i not in waiting and done[i] < span[i].stop}
         update_ref = coordinator.update.remote(1.0) if coordinator is not None else None
         restarts = coordinator_restarts = 0
+        recovery_s: list[float] = []  # from noticing a dead actor to its answering again
 
         def admit_joiners() -> None:
             driving = [done[i] for i in actors if i not in waiting and done[i] < span[i].stop]
@@ -327,8 +328,10 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
                         coordinator_restarts += 1
                         log.warning("coordinator died (%s); Ray restarts it from its checkpoint; vehicles keep "
                                     "driving with the group policy they hold", type(err).__name__)
+                        t_down = time.perf_counter()
                         version = _await_restart(coordinator, probe="latest_version")
-                        log.warning("coordinator is back at group version %d", version)
+                        recovery_s.append(time.perf_counter() - t_down)
+                        log.warning("coordinator is back at group version %d after %.1f s", version, recovery_s[-1])
                     update_ref = coordinator.update.remote(1.0)
                     continue
                 vid = pending.pop(ref)
@@ -338,10 +341,12 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
                     restarts += 1
                     log.warning("vehicle %d actor died (%s); Ray restarts it from its checkpoint", vid,
                                 type(err).__name__)
+                    t_down = time.perf_counter()
                     resumed_at = _await_restart(actors[vid])
                     if resumed_at < span[vid].start:  # it died before its first checkpoint: join again
                         resumed_at = ray.get(actors[vid].join.remote(span[vid].start))
-                    log.warning("vehicle %d is back at route %d", vid, resumed_at)
+                    recovery_s.append(time.perf_counter() - t_down)
+                    log.warning("vehicle %d is back at route %d after %.1f s", vid, resumed_at, recovery_s[-1])
                     pending[actors[vid].run_route.remote()] = vid
                     continue
                 on_route(row, outs)
@@ -362,6 +367,7 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
         if dropped:
             log.warning("%d vehicle messages were dropped while the coordinator was down", dropped)
         return {"actor_restarts": restarts, "coordinator_restarts": coordinator_restarts, "dropped_messages": dropped,
+                "max_recovery_s": max(recovery_s, default=0.0),
                 "startup_s": t_loop - t0, "loop_s": time.perf_counter() - t_loop}
     finally:
         if started:
