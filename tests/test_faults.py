@@ -41,17 +41,34 @@ def _kill_when(path: Path, pid_file: Path, killed: dict, timeout_s: float = 240.
         time.sleep(0.05)
 
 
+def run_under(fault, cfg, run_dir: Path) -> tuple[dict, pd.DataFrame]:
+    """Run the fleet while `fault()` runs in a thread beside it; the summary and the metrics table."""
+    t = threading.Thread(target=fault, daemon=True)
+    t.start()
+    summary = run(cfg, run_dir, quiet=True)
+    t.join(timeout=5)
+    return summary, pd.read_parquet(run_dir / "metrics.parquet")
+
+
+def every_row_once(m: pd.DataFrame, vehicles: int, routes: int) -> bool:
+    return sorted(zip(m.vehicle, m.route_idx)) == [(v, r) for v in range(vehicles) for r in range(routes)]
+
+
+def test_killed_vehicle_actor_is_restarted_and_the_run_completes(tmp_path, bc_cache, ray_runtime):
+    cfg = tiny_config("shared", bc_cache, mode="local", num_routes=3)
+    ckpt, killed = tmp_path / "checkpoints" / "vehicle_0", {}
+    summary, m = run_under(lambda: _kill_when(ckpt / "ckpt_000001.pt", ckpt / "actor.pid", killed), cfg, tmp_path)
+    assert "pid" in killed  # killed mid route 2 of vehicle 0
+    assert every_row_once(m, 2, 3) and summary["actor_restarts"] >= 1
+    assert int((ckpt / "actor.pid").read_text()) != killed["pid"]
+
+
 def test_killed_coordinator_is_restarted_from_its_checkpoint_and_the_run_completes(tmp_path, bc_cache, ray_runtime):
     cfg = tiny_config("shared", bc_cache, mode="local", num_routes=4)
-    coord = tmp_path / "checkpoints" / "coordinator"
-    killed: dict = {}
-    t = threading.Thread(target=_kill_when, args=(coord / "ckpt_000003.pt", coord / "actor.pid", killed), daemon=True)
-    t.start()
-    summary = run(cfg, tmp_path, quiet=True)
-    t.join(timeout=5)
+    coord, killed = tmp_path / "checkpoints" / "coordinator", {}
+    summary, m = run_under(lambda: _kill_when(coord / "ckpt_000003.pt", coord / "actor.pid", killed), cfg, tmp_path)
     assert "pid" in killed
-    m = pd.read_parquet(tmp_path / "metrics.parquet")
-    assert sorted(zip(m.vehicle, m.route_idx)) == [(v, r) for v in range(2) for r in range(4)]
+    assert every_row_once(m, 2, 4)
     assert summary["coordinator_restarts"] >= 1 and summary["actor_restarts"] == 0
     assert int((coord / "actor.pid").read_text()) != killed["pid"]
     for _, rows in m.sort_values("route_idx").groupby("vehicle"):  # versions never go back across the restart
@@ -95,7 +112,7 @@ def test_driver_interrupt_leaves_a_consistent_folder_and_resume_completes_it(sig
     out, err = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, err[-3000:]
     m = pd.read_parquet(run_dir / "metrics.parquet")
-    assert sorted(zip(m.vehicle, m.route_idx)) == [(v, r) for v in range(2) for r in range(4)]
+    assert every_row_once(m, 2, 4)
     assert json.loads((run_dir / "summary.json").read_text())["interrupted"] is False
 
 
@@ -155,18 +172,14 @@ def test_chaos_run_with_a_seeded_schedule_of_kills_completes_with_every_row_once
             last_pid[owner] = pid
             kills.append((owner, pid))
 
-    t = threading.Thread(target=chaos, daemon=True)
-    t.start()
-    summary = run(cfg, tmp_path, quiet=True)
+    summary, m = run_under(chaos, cfg, tmp_path)
     stop.set()
-    t.join(timeout=5)
     print(f"chaos: {len(kills)} kills {kills}; restarts: vehicles {summary['actor_restarts']}, coordinator "
           f"{summary['coordinator_restarts']}; dropped {summary['dropped_messages']}; longest recovery "
           f"{summary['max_recovery_s']:.1f} s; wall {summary['loop_s']:.0f} s")
     assert len(kills) >= 10, kills
     assert {o for o, _ in kills} >= {"coordinator"} and len({o for o, _ in kills}) >= 2
-    m = pd.read_parquet(tmp_path / "metrics.parquet")
-    assert sorted(zip(m.vehicle, m.route_idx)) == [(v, r) for v in range(2) for r in range(8)]
+    assert every_row_once(m, 2, 8)
     assert summary["actor_restarts"] + summary["coordinator_restarts"] >= 1
     for path in ckpt.rglob("ckpt_*.pt"):
         torch.load(path, weights_only=True)
@@ -209,13 +222,8 @@ def test_a_worker_node_removed_mid_run_its_vehicles_come_back_on_the_others(tmp_
             cluster.remove_node(worker)
             removed["node"] = node
 
-        t = threading.Thread(target=remove_node_of_vehicle_0, daemon=True)
-        t.start()
-        summary = run(cfg, tmp_path, quiet=True)
-        t.join(timeout=5)
-        assert "node" in removed
-        m = pd.read_parquet(tmp_path / "metrics.parquet")
-        assert sorted(zip(m.vehicle, m.route_idx)) == [(v, r) for v in range(2) for r in range(4)]
+        summary, m = run_under(remove_node_of_vehicle_0, cfg, tmp_path)
+        assert "node" in removed and every_row_once(m, 2, 4)
         assert summary["actor_restarts"] + summary["coordinator_restarts"] >= 1
         alive = list_actors(filters=[("state", "=", "ALIVE")])
         assert all(a.node_id != removed["node"] for a in alive)

@@ -1,10 +1,5 @@
-"""The fleet on a real local Ray runtime: every scheme, async group versions, crash recovery."""
+"""The fleet on a real local Ray runtime: every scheme, async group versions, resources (faults: test_faults.py)."""
 from __future__ import annotations
-
-import os
-import signal
-import threading
-import time
 
 import pandas as pd
 import pytest
@@ -48,33 +43,6 @@ def test_ray_runner_each_scheme(algo, tmp_path, bc_cache, ray_runtime):
         assert "vehicle_0/learner/kl_group_d" in tags
     if scheme(algo).sends_experience:  # impala, modified_impala
         assert (t.kind == "central_update").sum() >= 1
-
-
-def test_killed_vehicle_actor_is_restarted_and_the_run_completes(tmp_path, bc_cache, ray_runtime):
-    cfg = tiny_config("shared", bc_cache, mode="local", num_routes=3)
-    killed = {}
-
-    def killer():
-        ckpt, pid_file = tmp_path / "checkpoints" / "vehicle_0", tmp_path / "checkpoints" / "vehicle_0" / "actor.pid"
-        deadline = time.time() + 240
-        while time.time() < deadline:
-            if (ckpt / "ckpt_000001.pt").exists() and pid_file.exists():
-                pid = int(pid_file.read_text())
-                os.kill(pid, signal.SIGKILL)  # mid route 2 of vehicle 0
-                killed["pid"] = pid
-                return
-            time.sleep(0.05)
-
-    t = threading.Thread(target=killer, daemon=True)
-    t.start()
-    summary = run(cfg, tmp_path, quiet=True)
-    t.join(timeout=5)
-    assert "pid" in killed
-    m = pd.read_parquet(tmp_path / "metrics.parquet")
-    assert len(m) == 6 and not m.duplicated(["vehicle", "route_idx"]).any()
-    assert sorted(m[m.vehicle == 0].route_idx) == [0, 1, 2]
-    assert summary["actor_restarts"] >= 1
-    assert int((tmp_path / "checkpoints" / "vehicle_0" / "actor.pid").read_text()) != killed["pid"]
 
 
 def test_a_fleet_that_does_not_fit_the_local_cpus_is_refused(tmp_path, bc_cache, ray_runtime):
