@@ -176,3 +176,17 @@ def test_bf16_sample_eval_runs_and_stays_close():
     da, db = a.update(num_batches=1), b.update(num_batches=1)
     assert db["skipped_steps"] == 0
     assert db["target_mean"] == pytest.approx(da["target_mean"], abs=0.05)
+
+
+def test_sample_pass_in_chunks_is_the_same_update():
+    """sample_eval_chunk_rows only bounds memory: the M samples scored a few at a time give the same
+    targets, and so the same update, as one pass (up to float rounding)."""
+    space = SPACES["hybrid"]
+    a = MPOLearner(OBS, space, small_cfg(), seed=0)
+    b = MPOLearner(OBS, space, small_cfg(sample_eval_chunk_rows=50), seed=0)  # 8 states/sequence x 8: several chunks
+    fill(a, space)
+    fill(b, space)
+    da, db = a.update(num_batches=2), b.update(num_batches=2)
+    assert db["target_mean"] == pytest.approx(da["target_mean"], rel=1e-5, abs=1e-6)
+    for (k, va), vb in zip(a.critic.state_dict().items(), b.critic.state_dict().values()):
+        torch.testing.assert_close(va, vb, rtol=1e-4, atol=1e-6, msg=k)

@@ -54,6 +54,8 @@ class MPOConfig:
     device: str = "cpu"
     # "bfloat16": the M-sample target-critic pass (the dominant cost) runs under autocast (AMX / tensor cores).
     sample_eval_dtype: str = "float32"
+    # ... and runs in chunks of at most this many (state, action) pairs (peak memory; docs/learner.md).
+    sample_eval_chunk_rows: int = 16384
     torch_threads: int = 1
 
     def __post_init__(self) -> None:
@@ -66,7 +68,7 @@ class MPOConfig:
         require_range("agent.gamma", self.gamma, 0.0, 1.0)
         require_range("agent.retrace_lambda", self.retrace_lambda, 0.0, 1.0)
         for name in ("retrace_steps", "batch_size", "num_batches", "num_action_samples", "replay_capacity",
-                     "torch_threads"):
+                     "torch_threads", "sample_eval_chunk_rows"):
             require(getattr(self, name) >= 1, f"agent.{name}", getattr(self, name), "an integer >= 1")
         require_range("agent.tau_critic", self.tau_critic, 0.0, 1.0)
         require_range("agent.tau_actor", self.tau_actor, 0.0, 1.0)

@@ -196,9 +196,14 @@ class MPOLearner:
                 s_disc = (t_logits - torch.log(-torch.log(u))).argmax(-1)  # Gumbel-max sampling, [M, N(T+1)]
             else:
                 s_disc = torch.zeros((M, states.shape[0]), dtype=torch.long, device=dev)
+            # In chunks of samples of at most sample_eval_chunk_rows (state, action) pairs: at paper scale
+            # (107,520 pairs) the activations of one pass would be ~110 MB per layer (benchmarks/memory.py).
+            per = max(1, cfg.sample_eval_chunk_rows // states.shape[0])
             with torch.autocast(dev.type, torch.bfloat16, enabled=cfg.sample_eval_dtype == "bfloat16"):
-                q_samples = self.target_critic(states.expand(M, -1, -1), s_cont,
-                                               one_hot(s_disc, K)).float()  # [M, N(T+1)]
+                q_samples = torch.cat([
+                    self.target_critic(states.expand(min(per, M - j), -1, -1), s_cont[j:j + per],
+                                       one_hot(s_disc[j:j + per], K)).float()
+                    for j in range(0, M, per)])  # [M, N(T+1)]
             v = q_samples.mean(0).reshape(N, T + 1)
             # Retrace inputs at (s_{t+1}, a_{t+1}); where continues[t] = 0 they are unused.
             q_next = self.target_critic(obs[:, 1:], a_cont[:, 1:], one_hot(a_disc[:, 1:], K))
