@@ -84,6 +84,9 @@ class AgentContribution:
     states: np.ndarray  # B states sampled at random from its replay buffer, [B, obs_dim]
     group_version_used: int = -1  # the group policy version its last update regularised towards
     meta: dict[str, float] = field(default_factory=dict)
+    # Mean observation over everything the vehicle itself has driven (not the clone's experience its
+    # buffer was seeded with): what the subgroup scheme clusters vehicles by (docs/sharing.md).
+    driven_state_mean: np.ndarray | None = None
 
 
 @dataclass

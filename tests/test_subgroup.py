@@ -57,8 +57,7 @@ def test_route_features_group_the_s3_vehicles_by_route_type():
             if term or trunc:
                 break
         states.append(np.asarray(visited)[rng.choice(len(visited), 200)])
-    pooled = np.concatenate(states)
-    labels, _ = kmeans(route_features(states, pooled.mean(0), np.maximum(pooled.std(0), 0.01)), 3)
+    labels, _ = kmeans(route_features(states, env.observation_space.low, env.observation_space.high), 3)
     assert [labels[i] for i in range(6)] == [labels[i % 3] for i in range(6)]
     assert len(set(labels)) == 3
 

@@ -58,6 +58,8 @@ class Vehicle:
         self.sim_time_s = 0.0
         self.group: GroupPolicy | None = None
         self.last_row: dict[str, Any] = {}  # the metrics row of the last finished route
+        self.driven_obs_sum: np.ndarray | None = None  # sum and count of the observations it has driven through
+        self.driven_steps = 0
         self.updates = 0
         self.collisions = 0
         self._ckpt = CheckpointDir(Path(checkpoint_dir)) if checkpoint_dir else None
@@ -100,7 +102,9 @@ class Vehicle:
         n = min(self._steps_left, int(round(cfg.fleet.update_interval_s / cfg.env.dt)))
         obs = self._obs
         c0 = time.process_time()
+        driven = np.zeros_like(obs, dtype=np.float64)
         for _ in range(n):
+            driven += obs
             action, logp = learner.act(obs)
             next_obs, reward, terminated, truncated, info = env.step(action)
             truncated = truncated or (self._steps_left == 1)
@@ -114,6 +118,8 @@ class Vehicle:
             else:
                 obs = next_obs
         self._obs = obs
+        self.driven_obs_sum = driven if self.driven_obs_sum is None else self.driven_obs_sum + driven
+        self.driven_steps += n
         self.sim_time_s += n * cfg.env.dt
         out = SegmentOutput(self.id, n, self._steps_left <= 0, sim_cpu_s=time.process_time() - c0)
         if self.scheme.sends_experience:  # this segment's transitions, straight from the replay buffer
@@ -129,7 +135,8 @@ class Vehicle:
             out.contribution = AgentContribution(
                 vehicle_id=self.id, policy=learner.policy_weights(), critic=learner.critic_weights(),
                 states=learner.sample_states(cfg.sharing.states_per_agent),
-                group_version_used=self.group_version)
+                group_version_used=self.group_version,
+                driven_state_mean=(self.driven_obs_sum / max(self.driven_steps, 1)).astype(np.float32))
             out.bytes_sent += (state_dict_nbytes(out.contribution.policy) + state_dict_nbytes(out.contribution.critic)
                                + int(out.contribution.states.nbytes))
         return out
@@ -191,6 +198,8 @@ class Vehicle:
             "rng": rng_state_out(self.rng),
             "group": None if self.group is None else {"version": self.group.version, "weights": self.group.weights},
             "last_row": dict(self.last_row),
+            "driven": {"steps": self.driven_steps,
+                       "obs_sum": None if self.driven_obs_sum is None else torch.as_tensor(self.driven_obs_sum)},
         }
         if hasattr(self.learner, "buffer") and hasattr(self.learner.buffer, "state_dict"):
             state["buffer"] = self.learner.buffer.state_dict()
@@ -207,6 +216,9 @@ class Vehicle:
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = rng_state_in(state["rng"])
         self.last_row = dict(state.get("last_row", {}))
+        driven = state.get("driven", {"steps": 0, "obs_sum": None})
+        self.driven_steps = int(driven["steps"])
+        self.driven_obs_sum = None if driven["obs_sum"] is None else driven["obs_sum"].numpy()
         g = state["group"]
         self.group = None if g is None else GroupPolicy(int(g["version"]), dict(g["weights"]))
 

@@ -6,9 +6,11 @@ one group policy per subgroup from its members' contributions exactly as the sha
 policy (Eq. agent). K = 1 is the shared scheme: the same learner, seeded the same, fitted on the
 same contributions, so the same group policy bit for bit (tested).
 
-Assignment (docs/sharing.md, "Subgroups"): each vehicle is described by the mean of the states it
-sent (its contribution's B replay states, so the features cost no extra message), in the policy's
-observation normalisation; the vehicles are clustered with k-means. The states a
+Assignment (docs/sharing.md, "Subgroups"): each vehicle is described by the mean observation over
+everything it has driven itself (`AgentContribution.driven_state_mean`; a contribution without it
+falls back to the mean of its B replay states), scaled by the observation bounds; the vehicles are
+clustered with k-means. Not the replay states alone: every buffer starts with the
+same clone rollouts, which dominate the samples for the first routes and hide the route type. The states a
 vehicle visits are a function of its routes (speed, demanded acceleration, gear), so this is a
 clustering by route statistics that needs no route metadata. The alternative, the divergence
 between the vehicles' policies on pooled states, says nothing at the start (every vehicle starts
@@ -32,12 +34,14 @@ from fleet_ray.validation import require
 KMEANS_ITERATIONS = 50
 
 
-def route_features(states: Sequence[np.ndarray], centre: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """[N, d]: each vehicle's mean state in the policies' own observation normalisation,
-    (mean - centre) / half. That scale is the same at every update (the clone's state statistics,
-    docs/learner.md), so centroids carried from one update to the next stay meaningful."""
+def route_features(states: Sequence[np.ndarray], low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """[N, d]: each vehicle's mean state scaled by the observation bounds, (mean - low) / (high - low).
+    The bounds are fixed, so centroids carried from one update to the next stay meaningful, and no
+    dimension is blown up: the clone's state std (the networks' normalisation) is ~0 for flags that are
+    nearly always set, which would make their 1 % differences outweigh a 10 m/s difference in speed."""
     means = np.stack([np.asarray(s, dtype=np.float64).mean(0) for s in states])
-    return (means - np.asarray(centre, dtype=np.float64)) / np.asarray(half, dtype=np.float64)
+    low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+    return (means - low) / np.where(high > low, high - low, 1.0)
 
 
 def kmeans(features: np.ndarray, k: int, init: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -80,6 +84,7 @@ class SubgroupLearner:
     def __init__(self, obs_space: gym.spaces.Box, action_space: gym.Space, hidden: list[int],
                  cfg: SharingConfig, seed: int = 0, initial_weights: Mapping[str, torch.Tensor] | None = None):
         self.k = cfg.num_subgroups
+        self.obs_low, self.obs_high = (np.asarray(b, dtype=np.float64).ravel() for b in (obs_space.low, obs_space.high))
         # Subgroup 0 is seeded as the shared scheme's single group learner: K = 1 is that scheme.
         seeds = [seed] + [int(np.random.SeedSequence([seed, j]).generate_state(1)[0]) for j in range(1, self.k)]
         self.groups = [GroupPolicyLearner(obs_space, action_space, hidden, cfg, seed=s, initial_weights=initial_weights)
@@ -97,8 +102,9 @@ class SubgroupLearner:
     def update(self, contributions: Sequence[AgentContribution],
                experience: Sequence[Mapping[str, Any]] = ()) -> tuple[GroupPolicy, dict[str, float]]:
         require(len(contributions) >= 1, "contributions", len(contributions), "at least one AgentContribution")
-        norm = contributions[0].policy  # every vehicle's policy carries the common start's normalisation
-        features = route_features([c.states for c in contributions], norm["obs_centre"].numpy(), norm["obs_half"].numpy())
+        driven = [c.driven_state_mean if c.driven_state_mean is not None else np.asarray(c.states).mean(0)
+                  for c in contributions]
+        features = route_features([np.asarray(d)[None] for d in driven], self.obs_low, self.obs_high)
         labels, self.centroids = kmeans(features, self.k, self.centroids)
         self.assignment = {c.vehicle_id: int(j) for c, j in zip(contributions, labels)}
         diag: dict[str, float] = {}
