@@ -59,6 +59,7 @@ def test_killed_vehicle_actor_is_restarted_and_the_run_completes(tmp_path, bc_ca
     ckpt, killed = tmp_path / "checkpoints" / "vehicle_0", {}
     summary, m = run_under(lambda: _kill_when(ckpt / "ckpt_000001.pt", ckpt / "actor.pid", killed), cfg, tmp_path)
     assert "pid" in killed  # killed mid route 2 of vehicle 0
+    print(f"vehicle kill: recovered in {summary['max_recovery_s']:.1f} s")
     assert every_row_once(m, 2, 3) and summary["actor_restarts"] >= 1
     assert int((ckpt / "actor.pid").read_text()) != killed["pid"]
 
@@ -68,6 +69,7 @@ def test_killed_coordinator_is_restarted_from_its_checkpoint_and_the_run_complet
     coord, killed = tmp_path / "checkpoints" / "coordinator", {}
     summary, m = run_under(lambda: _kill_when(coord / "ckpt_000003.pt", coord / "actor.pid", killed), cfg, tmp_path)
     assert "pid" in killed
+    print(f"coordinator kill: recovered in {summary['max_recovery_s']:.1f} s, dropped {summary['dropped_messages']}")
     assert every_row_once(m, 2, 4)
     assert summary["coordinator_restarts"] >= 1 and summary["actor_restarts"] == 0
     assert int((coord / "actor.pid").read_text()) != killed["pid"]
@@ -98,6 +100,7 @@ def test_driver_interrupt_leaves_a_consistent_folder_and_resume_completes_it(sig
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err[-3000:]
+    print(f"{signal.Signals(sig).name}: stopped {time.time() - t_signal:.1f} s after the signal")
     assert time.time() - t_signal < 60  # stops within seconds, not at the end of the run
     assert "continue it with resume=true" in err
     # Everything on disk is readable: the tables, TensorBoard, the summary, every checkpoint.
@@ -224,6 +227,7 @@ def test_a_worker_node_removed_mid_run_its_vehicles_come_back_on_the_others(tmp_
 
         summary, m = run_under(remove_node_of_vehicle_0, cfg, tmp_path)
         assert "node" in removed and every_row_once(m, 2, 4)
+        print(f"node removed ({removed['actors']} actors on it): recovered in {summary['max_recovery_s']:.1f} s")
         assert summary["actor_restarts"] + summary["coordinator_restarts"] >= 1
         alive = list_actors(filters=[("state", "=", "ALIVE")])
         assert all(a.node_id != removed["node"] for a in alive)
