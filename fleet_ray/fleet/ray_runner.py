@@ -72,10 +72,12 @@ class _RayExchange:
         self._pending: list = []
         self.dropped = 0
 
-    def _ask(self, call: Any) -> Any:
+    def _ask(self, call: Any, timeout_s: float | None = None) -> Any:
+        """ray.get(call), or None when the coordinator is down, its objects went with it, or it has
+        not answered within timeout_s (default COORDINATOR_WAIT_S)."""
         try:
-            return ray.get(call, timeout=self.COORDINATOR_WAIT_S)
-        except (RayActorError, ActorUnavailableError, ray.exceptions.GetTimeoutError):
+            return ray.get(call, timeout=self.COORDINATOR_WAIT_S if timeout_s is None else timeout_s)
+        except (RayActorError, ActorUnavailableError, ray.exceptions.ObjectLostError, ray.exceptions.GetTimeoutError):
             return None
 
     def latest(self) -> GroupPolicy | None:
@@ -85,7 +87,7 @@ class _RayExchange:
         if answer is not None:
             version, ref = answer
             if self._cached is None or version > self._cached.version:
-                policy = self._ask(ref[0])
+                policy = self._ask(ref[0], timeout_s=60.0)  # a transfer, not a liveness question
                 self._cached = policy if policy is not None else self._cached
         return self._cached
 
