@@ -13,6 +13,7 @@ import os
 import signal
 import threading
 import time
+import uuid
 from pathlib import Path
 from typing import Any, Callable
 
@@ -117,11 +118,14 @@ class _RayExchange:
 class VehicleWorker:
     """Actor body: a Vehicle with its own torch thread count and a coordinator handle."""
 
-    def __init__(self, vehicle_id: int, cfg: RunConfig, start_file: str, checkpoint_dir: str, coordinator: Any):
+    def __init__(self, vehicle_id: int, cfg: RunConfig, start_file: str, checkpoint_dir: str,
+                 coordinator_name: str | None):
         torch.set_num_threads(cfg.agent.torch_threads)
         # The common start comes from the run folder (a restart needs nothing from the object store).
         self.vehicle = Vehicle(vehicle_id, cfg, load_start(Path(start_file)), checkpoint_dir)
-        self.exchange = _RayExchange(coordinator)
+        # The coordinator by name, not as a handle argument: a handle argument lives in the object store,
+        # and a restart fails once it is lost (Ray warns so).
+        self.exchange = _RayExchange(ray.get_actor(coordinator_name) if coordinator_name else None)
         # Which process holds this vehicle now (operators, and the crash-recovery test, read it).
         pid_file = Path(checkpoint_dir) / "actor.pid"
         write_text_atomic(pid_file, str(self.vehicle.pid()))
@@ -287,14 +291,18 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
         # every node reaches (docs/usage.md).
         start_file = run_dir / "checkpoints" / "start.pt"
         save_start(start, start_file)
-        coordinator = None
+        coordinator, coordinator_name = None, None
         if scheme(cfg.algo).has_coordinator:
+            coordinator_name = f"fleet_ray_coordinator_{uuid.uuid4().hex[:12]}"  # this run's, unique on the cluster
             coordinator = ray.remote(num_cpus=cpu_coord, num_gpus=rc.num_gpus_coordinator, max_concurrency=8,
-                                     max_restarts=rc.max_restarts, max_task_retries=0)(CoordinatorWorker).remote(
+                                     max_restarts=rc.max_restarts, max_task_retries=0)(CoordinatorWorker).options(
+                name=coordinator_name).remote(
                 cfg, str(start_file), spaces[0], spaces[1], str(run_dir / "checkpoints" / "coordinator"))
+            ray.get(coordinator.latest_version.remote())  # registered under its name before any vehicle looks
         actor_cls = ray.remote(num_cpus=cpu_vehicle, num_gpus=rc.num_gpus_per_vehicle,
                                max_restarts=rc.max_restarts, max_task_retries=0)(VehicleWorker)
-        actors = {i: actor_cls.remote(i, cfg, str(start_file), str(run_dir / "checkpoints" / f"vehicle_{i}"), coordinator)
+        actors = {i: actor_cls.remote(i, cfg, str(start_file), str(run_dir / "checkpoints" / f"vehicle_{i}"),
+                                      coordinator_name)
                   for i in range(cfg.fleet.size)}
         ray.get([a.routes_done.remote() for a in actors.values()])  # every actor constructed
         t_loop = time.perf_counter()
