@@ -16,7 +16,8 @@ clustering by route statistics that needs no route metadata. The alternative, th
 between the vehicles' policies on pooled states, says nothing at the start (every vehicle starts
 from the same clone) and chases the policies' own noise later. Clusters are seeded from the
 previous update's centroids, so a subgroup keeps its label (and its policy) from one update to
-the next; the first update seeds them by farthest-point selection from the lowest vehicle id.
+the next; the first update seeds them by farthest-point selection from the first contribution
+(vehicle 0 in the serial runner, the first to arrive on Ray).
 """
 from __future__ import annotations
 
