@@ -127,3 +127,10 @@ def test_checkpoint_round_trip_continues_identically():
 def test_a_plain_group_policy_is_its_own_view():
     g = GroupPolicy(4, {"w": torch.zeros(1)})
     assert g.for_vehicle(2) is g and g.policies == [g.weights]
+
+
+def test_num_subgroups_must_be_positive():
+    from fleet_ray.validation import ConfigError
+
+    with pytest.raises(ConfigError, match=r"sharing.num_subgroups=0: expected an integer >= 1"):
+        SharingConfig(num_subgroups=0)
