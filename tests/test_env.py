@@ -350,14 +350,42 @@ def test_below_the_lug_limit_the_transmission_downshifts_and_stay_is_flagged_ino
         EnvConfig(lug_limit_rpm=300.0)
 
 
+def test_an_upshift_below_the_floor_is_refused_and_flagged_inoperable():
+    cfg = EnvConfig()
+    k = pt.rpm_per_mps(cfg.final_drive_ratio, cfg.wheel_radius_m)
+    from fleet_ray.env.environment import derived_features
+    for rpm_after, operable in ((850.0, False), (950.0, True)):
+        v = rpm_after / k[7]  # 6th -> 7th would land at rpm_after
+        assert derived_features(v, 6, k)[3] == float(operable)
+        env = PowertrainEnv(constant_route(v, 30), cfg, randomize=False)
+        env.reset(seed=0)
+        env._gear = 6
+        assert env.step((torque(0.0), 2))[4]["gear"] == (7 if operable else 6)
+    # the old floor (idle) lets the 850 rpm upshift through
+    assert derived_features(850.0 / k[7], 6, k, upshift_floor_rpm=pt.IDLE_RPM)[3] == 1.0
+    with pytest.raises(ConfigError, match=r"env.upshift_floor_rpm=500.0: expected a number in \[600.0, 1400.0\]"):
+        EnvConfig(upshift_floor_rpm=500.0)
+
+
 def test_the_rule_based_controllers_never_meet_the_transmission_rules():
     """The shipped, reference and tuned calibrations give identical figures with and without the
-    rev-limit upshift and the lug-limit downshift, on urban, regional and long-haul cycles."""
+    rev-limit upshift, the lug-limit downshift and the upshift floor, on urban, regional and
+    long-haul cycles; so does every calibration of the tuning grid (benchmarks/oem_tuning.py) on a
+    stretch of the regional one: the floor is their own anti-hunting rule (100 rpm above a downshift
+    line >= 800 rpm), so the anchor and its headroom do not move."""
     from fleet_ray.env.oem import REFERENCE, SHIPPED, TUNED
+    from fleet_ray.env.tuning import calibration_grid
 
+    off = EnvConfig(rev_limit_upshift=False, lug_limit_downshift=False, upshift_floor_rpm=pt.IDLE_RPM)
     for name in ("truck_urban_delivery_18t", "truck_regional_delivery_18t", "truck_long_haul_18t"):
         route = load_cycle(name)
         for cal in (SHIPPED, REFERENCE, TUNED):
-            runs = [evaluate(OEMController(c, cal).act, route, c) for c in
-                    (EnvConfig(), EnvConfig(rev_limit_upshift=False, lug_limit_downshift=False))]
+            runs = [evaluate(OEMController(c, cal).act, route, c) for c in (EnvConfig(), off)]
             assert runs[0] == runs[1], (name, cal)
+    stretch = Route("regional_stretch", load_cycle("truck_regional_delivery_18t").speed_mps[:900])
+    grid = calibration_grid([1050, 1150, 1250, 1350, 1450, 1550, 1650, 1750], [300], [800, 900, 1000, 1100],
+                            (0.1, 0.25, 0.5))
+    assert len(grid) >= 90
+    for cal in grid:
+        runs = [evaluate(OEMController(c, cal).act, stretch, c) for c in (EnvConfig(), off)]
+        assert runs[0] == runs[1], cal

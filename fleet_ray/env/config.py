@@ -60,6 +60,9 @@ class EnvConfig:
     rev_limit_upshift: bool = True
     lug_limit_downshift: bool = True
     lug_limit_rpm: float = 700.0  # the lug limit: below it in gear (a downshift operable) the TCU downshifts
+    # The upshift floor: an upshift is operable only if the engine speed after it is at least this
+    # (every calibration's own rule keeps 100 rpm above its downshift line, >= 800: docs/simulator.md).
+    upshift_floor_rpm: float = 900.0
     # Reward normalisers and episode end
     max_accel_error: float = 3.0  # Delta A_max [m/s^2], paper Table 1 "A_max"
     collision_penalty: float = 300.0  # subtracted once on collision (> |worst step reward| / (1 - gamma))
@@ -67,6 +70,7 @@ class EnvConfig:
     def __post_init__(self) -> None:
         require_range("env.dt", self.dt, 0.05, 2.0)
         require_range("env.lug_limit_rpm", self.lug_limit_rpm, 600.0, 1200.0)
+        require_range("env.upshift_floor_rpm", self.upshift_floor_rpm, 600.0, 1400.0)
         require_interval("env.mass_range_kg", self.mass_range_kg, 3000.0, 60000.0)
         require_range("env.eval_mass_kg", self.eval_mass_kg, 3000.0, 60000.0)
         require_interval("env.headway_range_s", self.headway_range_s, 0.5, 10.0)

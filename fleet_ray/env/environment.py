@@ -6,7 +6,8 @@ networks see"): the engine speed in the current gear, one gear up and one gear d
 wheel speed, 0 where the gear does not exist, capped at RPM_OBS_MAX], and whether an upshift and a
 downshift are operable now (1/0). Action (wheel torque [N*m], gear-change index 0/1/2 = -1/0/+1). Each step of dt seconds:
 1. the gear change is applied if it keeps the gear in 1..10 and the engine speed in
-   [idle, governed] and does not reverse the last shift within 3 s (else ignored); at the rev
+   [idle, governed] (after an upshift: at least the upshift floor, 900 rpm) and does not reverse
+   the last shift within 3 s (else ignored); at the rev
    limit the transmission upshifts, below the lug limit it downshifts, whatever was asked
    (docs/simulator.md); a shift interrupts engine torque for the whole step;
 2. positive torque is limited by the full-load curve in the gear; negative torque uses the
@@ -37,6 +38,7 @@ OBS_LOW = np.array([0.0, -6.0, MIN_DEMAND_MPS2, 1.0, MIN_DEMAND_MPS2, 1.0, 0.0, 
 OBS_HIGH = np.array([45.0, 6.0, 6.0, pt.N_GEARS, 6.0, pt.N_GEARS, RPM_OBS_MAX, RPM_OBS_MAX, RPM_OBS_MAX, 1.0, 1.0, 1.0],
                     dtype=np.float32)
 REV_LIMIT_RPM = pt.GOVERNED_RPM  # at or above it in gear, "stay" is not operable while an upshift is
+UPSHIFT_FLOOR_RPM = 900.0  # default of EnvConfig.upshift_floor_rpm: an upshift is operable only to at least this speed
 LUG_LIMIT_RPM = 700.0  # default of EnvConfig.lug_limit_rpm: below it in gear, "stay" is not operable while a downshift is (the TCU downshifts)
 PAPER_STATE_DIM = 6  # the paper's state; the rest of the observation is derived from it
 # Discrete action index -> observation index of its operability flag (-1: always operable); read by the
@@ -76,10 +78,12 @@ def _max_power_table(wheel_radius: float, final_drive: float) -> tuple[float, ..
 
 def derived_features(v: float, gear: int, rpm_per_mps: tuple[float, ...], up_blocked: bool = False,
                      down_blocked: bool = False, rev_limit: bool = True, lug_limit: bool = True,
-                     lug_limit_rpm: float = LUG_LIMIT_RPM) -> tuple[float, float, float, float, float, float]:
+                     lug_limit_rpm: float = LUG_LIMIT_RPM, upshift_floor_rpm: float = UPSHIFT_FLOOR_RPM,
+                     ) -> tuple[float, float, float, float, float, float]:
     """Engine speed in the gear, one up and one down (0 where absent, capped), and the operability of an
     upshift / a downshift / staying by the same rules step() enforces: a shift keeps the engine speed
-    in [idle, governed] and does not reverse the last one within the reversal inhibit (`*_blocked`);
+    in [idle, governed] (an upshift: in [`upshift_floor_rpm`, governed]) and does not reverse the last one
+    within the reversal inhibit (`*_blocked`);
     staying is not operable at the rev limit while an upshift is (`rev_limit`: the TCU upshifts), nor
     below the lug limit while a downshift is (`lug_limit`: the TCU downshifts)."""
     def rpm(g: int) -> float:
@@ -87,7 +91,7 @@ def derived_features(v: float, gear: int, rpm_per_mps: tuple[float, ...], up_blo
             return 0.0
         r = v * rpm_per_mps[g]
         return r if r < RPM_OBS_MAX else RPM_OBS_MAX
-    up_ok = gear < pt.N_GEARS and v * rpm_per_mps[gear + 1] >= pt.IDLE_RPM and not up_blocked
+    up_ok = gear < pt.N_GEARS and v * rpm_per_mps[gear + 1] >= upshift_floor_rpm and not up_blocked
     down_ok = gear > 1 and v * rpm_per_mps[gear - 1] <= pt.GOVERNED_RPM and not down_blocked
     stay_ok = not ((rev_limit and up_ok and v * rpm_per_mps[gear] >= REV_LIMIT_RPM)
                    or (lug_limit and down_ok and v * rpm_per_mps[gear] < lug_limit_rpm))
@@ -183,7 +187,8 @@ class PowertrainEnv(gym.Env):
         a_des = _clip(self._a_des, MIN_DEMAND_MPS2, 6.0)
         obs = np.array([min(v, V_OBS_MAX), 0.0, a_des, gear, a_des, gear,
                         *derived_features(v, gear, self._rpm_per_mps, rev_limit=c.rev_limit_upshift,
-                                          lug_limit=c.lug_limit_downshift, lug_limit_rpm=c.lug_limit_rpm)],
+                                          lug_limit=c.lug_limit_downshift, lug_limit_rpm=c.lug_limit_rpm,
+                                          upshift_floor_rpm=c.upshift_floor_rpm)],
                        dtype=np.float32)
         info = {"mass_kg": self.mass_kg, "headway_s": self.headway_s, "s0_m": self.s0_m, "gap_m": gap}
         return obs, info
@@ -235,10 +240,10 @@ class PowertrainEnv(gym.Env):
         reverses = self._inhibit_left > 0 and shift - 1 == -self._last_shift
         if new_gear != gear and 1 <= new_gear <= pt.N_GEARS and not reverses:
             rpm_new = v * self._rpm_per_mps[new_gear]
-            shifted = rpm_new >= pt.IDLE_RPM if new_gear > gear else rpm_new <= pt.GOVERNED_RPM
+            shifted = rpm_new >= c.upshift_floor_rpm if new_gear > gear else rpm_new <= pt.GOVERNED_RPM
         if (not shifted and c.rev_limit_upshift and gear < pt.N_GEARS and v * self._rpm_per_mps[gear] >= REV_LIMIT_RPM
                 and not (self._inhibit_left > 0 and self._last_shift < 0)
-                and v * self._rpm_per_mps[gear + 1] >= pt.IDLE_RPM):
+                and v * self._rpm_per_mps[gear + 1] >= c.upshift_floor_rpm):
             # the engine is at its rev limit and an upshift is operable: the TCU takes it (over-speed
             # protection; the stay flag of the observation said so), whatever was asked
             new_gear, shift, shifted = gear + 1, 2, True
@@ -324,7 +329,7 @@ class PowertrainEnv(gym.Env):
         obs = np.array([v_new if v_new < V_OBS_MAX else V_OBS_MAX, _clip(accel, -6.0, 6.0), _clip(a_des, MIN_DEMAND_MPS2, 6.0), new_gear,
                         _clip(a_des_prev, MIN_DEMAND_MPS2, 6.0), gear,
                         *derived_features(v_new, new_gear, self._rpm_per_mps, *self._blocked(), c.rev_limit_upshift,
-                                          c.lug_limit_downshift, c.lug_limit_rpm)],
+                                          c.lug_limit_downshift, c.lug_limit_rpm, c.upshift_floor_rpm)],
                        dtype=np.float32)
         truncated = k >= self._steps and not collision
         if collision:
