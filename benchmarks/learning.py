@@ -31,7 +31,7 @@ from fleet_ray.env import OEMController, evaluate
 from fleet_ray.env.oem import SHIPPED, tuned_calibration
 from fleet_ray.fleet.coordinator import Coordinator
 from fleet_ray.fleet.run import initial_policy
-from fleet_ray.fleet.vehicle import Vehicle
+from fleet_ray.fleet.vehicle import PROBE_METRICS, Vehicle
 from fleet_ray.routes.synthesis import synthesize_cycles
 from fleet_ray.routes.scenarios import SUBURBAN
 from fleet_ray.routes.cycles import load_cycle
@@ -87,7 +87,8 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
             running = [v for v, o in zip(running, outs) if not o.route_done]
         evals = [v.finish_route(latest(), coordinator.latest_version() if coordinator else -1) for v in vehicles]
         row = {"route": r, "wall_s": round(time.perf_counter() - t0, 2),
-               "vehicles": [{m: float(e[m]) for m in METRICS} for e in evals],
+               "vehicles": [{m: float(e[m]) for m in METRICS}
+                            | {k: float(e[k]) for k in PROBE_METRICS if np.isfinite(e.get(k, np.nan))} for e in evals],
                "learner": {k: float(np.mean(x)) for k, x in diag.items()}}
         for m in METRICS:
             vals = [e[m] for e in evals]

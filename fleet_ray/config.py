@@ -36,12 +36,23 @@ class FleetConfig:
     # dicts: Hydra's command line cannot add keys to a config dict.)
     join: list[int] = field(default_factory=list)
     leave: list[int] = field(default_factory=list)
+    # Critic probe (docs/outputs.md): every `critic_probe_every` routes (0 = off) each vehicle compares
+    # its critic's Q for every operable gear action with Monte-Carlo returns of its own policy, on
+    # `critic_probe_states` fixed states of the evaluation route (`critic_probe_rollouts` rollouts of
+    # `critic_probe_horizon` steps each, then the critic's bootstrap).
+    critic_probe_every: int = 5
+    critic_probe_states: int = 8
+    critic_probe_horizon: int = 100
+    critic_probe_rollouts: int = 2
 
     def __post_init__(self) -> None:
         require(self.size >= 1, "fleet.size", self.size, "an integer >= 1")
         require(self.num_routes >= 1, "fleet.num_routes", self.num_routes, "an integer >= 1")
         require_positive("fleet.update_interval_s", self.update_interval_s)
         require(self.checkpoint_every >= 1, "fleet.checkpoint_every", self.checkpoint_every, "an integer >= 1")
+        require(self.critic_probe_every >= 0, "fleet.critic_probe_every", self.critic_probe_every, "an integer >= 0 (0 = off)")
+        for name in ("critic_probe_states", "critic_probe_horizon", "critic_probe_rollouts"):
+            require(getattr(self, name) >= 1, f"fleet.{name}", getattr(self, name), "an integer >= 1")
         for name in ("join", "leave"):
             given = list(getattr(self, name))
             require(len(given) in (0, self.size), f"fleet.{name}", given,

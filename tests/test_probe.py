@@ -55,3 +55,48 @@ def test_probe_reports_gaps_only_for_operable_actions():
     learner, probe = _learner_and_probe(speed=15.0)
     res = probe_critic(learner, [probe], horizon=3, rollouts=1)
     assert res["num_gaps"] >= 1 and 0.0 <= res["sign_agreement"] <= 1.0
+
+
+def test_probe_states_are_fixed_and_each_has_a_gear_choice():
+    from fleet_ray.agents.probe import critic_values, probe_states
+    from fleet_ray.routes import load_cycle
+
+    learner, _ = _learner_and_probe()
+    route = load_cycle("truck_regional_delivery_18t")
+    make = lambda: PowertrainEnv(route, randomize=False)  # noqa: E731
+    a = probe_states(learner.policy, learner.spec, make, 6)
+    b = probe_states(learner.policy, learner.spec, make, 6)
+    assert 1 <= len(a) <= 6
+    assert [p.obs.tolist() for p in a] == [p.obs.tolist() for p in b]
+    assert len({p.env._k for p in a}) == len(a)  # distinct steps of the route
+    for p in a:
+        assert critic_values(learner, p.obs)[1].sum() >= 2
+
+
+def test_a_run_reports_the_critic_probe_without_touching_learning(tmp_path, bc_cache):
+    """fleet.critic_probe_every: finite probe columns on the routes it names, NaN elsewhere, in the
+    metrics table and TensorBoard; the learning itself is the same as with the probe off."""
+    import dataclasses
+
+    import pandas as pd
+
+    from fleet_ray.fleet import run
+    from fleet_config import tb_tags, tiny_config
+
+    cfg = tiny_config("individual", bc_cache, num_routes=2, size=1, scenario="s2_suburban")
+    # a clone that drives (the tiny default, 400 states, never leaves first gear: no state has a choice)
+    cfg = dataclasses.replace(cfg, bc_steps=2000, bc_epochs=4, agent=dataclasses.replace(cfg.agent, bc_critic_steps=50))
+    on = dataclasses.replace(cfg, fleet=dataclasses.replace(cfg.fleet, critic_probe_every=2, critic_probe_states=3,
+                                                              critic_probe_horizon=10, critic_probe_rollouts=1))
+    off = dataclasses.replace(cfg, fleet=dataclasses.replace(cfg.fleet, critic_probe_every=0))
+    run(on, tmp_path / "on", quiet=True)
+    run(off, tmp_path / "off", quiet=True)
+    m_on = pd.read_parquet(tmp_path / "on" / "metrics.parquet").sort_values("route_idx")
+    m_off = pd.read_parquet(tmp_path / "off" / "metrics.parquet").sort_values("route_idx")
+    probe_cols = ["probe_sign_agreement", "probe_gap_mae", "probe_critic_bias"]
+    assert m_on[probe_cols].iloc[0].isna().all()  # route 0: (0 + 1) % 2 != 0
+    assert m_on[["probe_gap_mae", "probe_critic_bias"]].iloc[1].notna().all()  # route 1 probed
+    assert m_off[probe_cols].isna().all().all()
+    cols = ["reward_per_step", "mpg", "accel_rmse", "shifts_per_km", "fuel_g"]
+    pd.testing.assert_frame_equal(m_on[cols].reset_index(drop=True), m_off[cols].reset_index(drop=True))
+    assert "vehicle_0/critic_probe/critic_bias" in tb_tags(tmp_path / "on" / "tb")

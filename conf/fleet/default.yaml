@@ -4,6 +4,12 @@ size: 3
 num_routes: 4
 update_interval_s: 500.0
 checkpoint_every: 1
+# Critic probe every N routes (0 = off): critic Q vs Monte-Carlo returns per gear action on fixed
+# states of the evaluation route; columns probe_* of metrics.parquet (docs/outputs.md).
+critic_probe_every: 5
+critic_probe_states: 8
+critic_probe_horizon: 100
+critic_probe_rollouts: 2
 # A fleet that changes while it runs, by route index, one entry per vehicle (docs/fleet.md,
 # "Joining and leaving"): join[i] = the route vehicle i joins at (from the current group policy),
 # leave[i] = the route it leaves at. E.g. fleet.size=3 fleet.join=[0,0,2] fleet.leave=[3,4,4].

@@ -6,20 +6,24 @@ operable discrete action a^d: take (a^c = the policy's mean, a^d), then follow t
 stochastic policy; the discounted return over `horizon` steps (plus gamma^horizon V from the
 critic, so the truncation does not bias the comparison) averaged over `rollouts` copies is the
 Monte-Carlo Q^pi(s, a). The report: per probe the critic's and the rollouts' gaps to the policy's
-greedy action, and over probes the sign agreement of those gaps and their mean absolute error.
+greedy action, and over probes the sign agreement of those gaps, their mean absolute error and
+the critic's bias at the greedy action (Q - MC).
+
+`probe_states` picks the fixed probe states a run uses (`fleet.critic_probe_*`): a greedy rollout of
+a policy on a route, states where the gear head has a choice, evenly spaced.
 """
 from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
 import torch
 
 from fleet_ray.agents.learner import MPOLearner
-from fleet_ray.agents.networks import one_hot
+from fleet_ray.agents.networks import MASKED_LOGIT, one_hot
 
 
 @dataclass
@@ -87,8 +91,36 @@ def probe_critic(learner: MPOLearner, probes: list[Probe], horizon: int = 200, r
         rows.append({"obs": [float(x) for x in p.obs], "greedy": greedy, "probs": probs.tolist(),
                      "critic_q": q.tolist(), "mc_q": mc.tolist()})
     c, m = np.asarray(crit_gaps), np.asarray(mc_gaps)
+    bias = [r["critic_q"][r["greedy"]] - r["mc_q"][r["greedy"]] for r in rows]
     return {"probes": rows, "num_gaps": int(len(c)),
+            "critic_bias": float(np.mean(bias)) if bias else float("nan"),
             "sign_agreement": float(np.mean(np.sign(c) == np.sign(m))) if len(c) else float("nan"),
             "gap_mae": float(np.mean(np.abs(c - m))) if len(c) else float("nan"),
             "mc_gap_mean": float(np.mean(m)) if len(m) else float("nan"),
             "critic_gap_mean": float(np.mean(c)) if len(c) else float("nan")}
+
+
+def probe_states(policy: torch.nn.Module, spec: Any, make_env: Callable[[], gym.Env], n: int) -> list[Probe]:
+    """`n` states of a greedy rollout of `policy` (a PolicyNet, e.g. a learner's starting policy) in
+    `make_env()`, evenly spaced among those with at least two operable discrete actions; `spec` maps
+    network actions to the environment's (`MPOLearner.spec`). Deterministic: the same states every call."""
+    def rollout(snapshot_at: set[int]) -> tuple[list[int], list[Probe]]:
+        env = make_env()
+        obs, _ = env.reset(seed=0)
+        choice, snaps, t, done = [], [], 0, False
+        while not done:
+            with torch.no_grad():
+                mean, _, logits = policy(torch.as_tensor(obs, dtype=torch.float32)[None])
+            if int((logits[0] > MASKED_LOGIT / 2).sum()) >= 2:  # inoperable actions carry MASKED_LOGIT
+                choice.append(t)
+            if t in snapshot_at:
+                snaps.append(Probe(copy.deepcopy(env), obs.copy()))
+            action = spec.to_env(mean[0].clamp(-1.0, 1.0).numpy(), int(logits[0].argmax()))
+            obs, _, terminated, truncated, _ = env.step(action)
+            done, t = terminated or truncated, t + 1
+        return choice, snaps
+    candidates, _ = rollout(set())
+    if not candidates:
+        return []
+    pick = {candidates[int(round(i))] for i in np.linspace(0, len(candidates) - 1, min(n, len(candidates)))}
+    return rollout(pick)[1]

@@ -18,6 +18,7 @@ import torch
 
 from fleet_ray.agents import MPOLearner
 from fleet_ray.agents.bc import StartingPoint
+from fleet_ray.agents.probe import Probe, probe_critic, probe_states
 from fleet_ray.agents.replay import rng_state_in, rng_state_out
 from fleet_ray.config import RunConfig
 from fleet_ray.core import AgentContribution, Exchange, GroupPolicy, SegmentOutput, state_dict_nbytes
@@ -27,6 +28,8 @@ from fleet_ray.routes import build_scenario
 from fleet_ray.schemes import scheme
 
 STOCHASTIC_METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
+# Critic probe columns of a metrics row (NaN on routes without a probe; fleet.critic_probe_every).
+PROBE_METRICS = ("probe_sign_agreement", "probe_gap_mae", "probe_critic_bias")
 
 
 def vehicle_seed(seed: int, vehicle_id: int) -> int:
@@ -64,6 +67,7 @@ class Vehicle:
         self.collisions = 0
         self._ckpt = CheckpointDir(Path(checkpoint_dir)) if checkpoint_dir else None
         self._env: PowertrainEnv | None = None
+        self._probes: list[Probe] | None = None  # the critic probe's states, chosen at the first probe
         self.restored_from: int | None = self.restore()
         self._cursor = self.learner.buffer.total  # replay-buffer index up to which experience was sent
 
@@ -157,6 +161,7 @@ class Vehicle:
         finally:
             self.learner.act_rng = train_rng
         row.update({f"stoch_{k}": float(stoch[k]) for k in STOCHASTIC_METRICS})
+        row.update(self.critic_probe())
         used = self.group_version
         row.update(eval_cpu_s=time.process_time() - c0, vehicle=self.id, route_idx=self.routes_done, route_name=self._route_name,
                    sim_time_s=self.sim_time_s, group_version=used,
@@ -170,6 +175,25 @@ class Vehicle:
         if self._ckpt is not None and self.routes_done % self.cfg.fleet.checkpoint_every == 0:
             self._ckpt.save(self.routes_done, self.state_dict())
         return row
+
+    def critic_probe(self) -> dict[str, float]:
+        """Every fleet.critic_probe_every routes: the critic's Q per operable gear action against
+        Monte-Carlo returns of the current policy (fleet_ray/agents/probe.py) on fixed states of the
+        evaluation route (a greedy rollout of the starting policy); NaN columns on other routes. Its
+        own generator: the training stream of random numbers is untouched."""
+        f = self.cfg.fleet
+        if not f.critic_probe_every or (self.routes_done + 1) % f.critic_probe_every:
+            return {k: float("nan") for k in PROBE_METRICS}
+        if self._probes is None:
+            start = self.learner.anchor_net if self.learner.anchor_net is not None else self.learner.policy
+            route, env_cfg = self.scenario.eval_route, self.cfg.env
+            self._probes = probe_states(start, self.learner.spec, lambda: PowertrainEnv(route, env_cfg, randomize=False),
+                                        f.critic_probe_states)
+        res = probe_critic(self.learner, self._probes, f.critic_probe_horizon, f.critic_probe_rollouts,
+                           seed=int(np.random.SeedSequence([vehicle_seed(self.cfg.seed, self.id), self.routes_done, 1])
+                                    .generate_state(1)[0]))
+        return {"probe_sign_agreement": res["sign_agreement"], "probe_gap_mae": res["gap_mae"],
+                "probe_critic_bias": res["critic_bias"]}
 
     def run_route(self, exchange: Exchange) -> tuple[dict[str, Any], list[SegmentOutput]]:
         """A whole route against an exchange (used by the Ray actor; asynchronous sharing)."""

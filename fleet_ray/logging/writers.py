@@ -24,6 +24,8 @@ METRIC_COLUMNS: dict[str, pa.DataType] = {
     # the same evaluation with the stochastic (acting) policy
     "stoch_reward_per_step": pa.float64(), "stoch_mpg": pa.float64(), "stoch_accel_rmse": pa.float64(),
     "stoch_shifts_per_km": pa.float64(),
+    # the critic probe (NaN on routes without one; fleet.critic_probe_every)
+    "probe_sign_agreement": pa.float64(), "probe_gap_mae": pa.float64(), "probe_critic_bias": pa.float64(),
 }
 TIMING_COLUMNS: dict[str, pa.DataType] = {
     "run_id": pa.string(), "kind": pa.string(), "vehicle": pa.int64(), "index": pa.int64(),
@@ -89,6 +91,9 @@ class TensorBoardLogger:
         for k in FLEET_METRICS:
             if f"stoch_{k}" in row:
                 self.scalar(f"vehicle_{v}/stochastic/{k}", row[f"stoch_{k}"], r)
+        for k in ("probe_sign_agreement", "probe_gap_mae", "probe_critic_bias"):
+            if k in row:  # NaN (no probe this route) is skipped by scalar()
+                self.scalar(f"vehicle_{v}/critic_probe/{k[6:]}", row[k], r)
         done = self._by_route.setdefault(r, {})
         done[v] = row
         if len(done) == self.fleet_size:
