@@ -12,7 +12,8 @@ import pytest
 
 from fleet_ray.report.__main__ import main as report_main
 from fleet_ray.report.load import REQUIRED_METRIC_COLUMNS, find_run_dirs, load_runs
-from fleet_ray.report.stats import COMPONENTS, component_shares, learning_curve, reward_vs_fleet_size
+from fleet_ray.report.stats import (COMPONENTS, bootstrap_ci, claim_verdict, component_shares, learning_curve,
+                                    permutation_test, reward_vs_fleet_size)
 from fleet_ray.report.summary import write_report
 
 NAN = float("nan")
@@ -86,6 +87,54 @@ def test_stats_reward_vs_fleet_size_averages_fleet_then_routes_then_runs():
     assert out["mean"].iloc[0] == pytest.approx(-3.0)  # runs: -2 and -4
     assert out["std"].iloc[0] == pytest.approx(np.std([-2.0, -4.0], ddof=1))
     assert out["n_runs"].iloc[0] == 2
+
+
+def test_two_folders_of_one_seed_are_one_sample(recwarn):
+    rows = []
+    for run, seed, x in (("a", 0, -1.0), ("a_copy", 0, -1.0), ("b", 1, -3.0)):
+        rows += [dict(run=run, scenario="s", scheme="shared", fleet_size=1, seed=seed, vehicle=0, route_idx=r,
+                      reward_per_step=x) for r in range(2)]
+    out = reward_vs_fleet_size(pd.DataFrame(rows))
+    assert out["n_runs"].iloc[0] == 2 and out["mean"].iloc[0] == pytest.approx(-2.0)  # not (-1 -1 -3) / 3
+    assert any("a_copy" in str(w.message) for w in recwarn.list)
+    assert out["ci_lo"].iloc[0] <= -2.0 <= out["ci_hi"].iloc[0]
+
+
+def test_bootstrap_interval_covers_the_true_mean_about_as_often_as_it_says():
+    rng = np.random.default_rng(0)
+    trials, n = 400, 30
+    covered = 0
+    for t in range(trials):
+        x = rng.exponential(2.0, n)  # skewed, true mean 2
+        _, lo, hi = bootstrap_ci(x, 0.95, n_boot=2000, seed=t)
+        covered += lo <= 2.0 <= hi
+    assert 0.89 <= covered / trials <= 0.99, covered / trials  # percentile bootstrap: slightly under 95 %
+    assert bootstrap_ci([3.0]) == (3.0, 3.0, 3.0)
+    mean, lo, hi = bootstrap_ci([1.0, 2.0, 3.0])
+    assert mean == 2.0 and 1.0 <= lo < 2.0 < hi <= 3.0
+
+
+def test_permutation_test_rejects_a_planted_difference_and_not_equal_samples():
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(0.0, 1.0, 12), rng.normal(2.0, 1.0, 12)  # 2 std apart: Monte-Carlo branch (C(24,12) large)
+    assert permutation_test(a, b, "less") < 0.001 and permutation_test(a, b) < 0.002
+    assert permutation_test(a, b, "greater") > 0.99
+    assert permutation_test(a, a) == 1.0  # identical samples: every split is at least as extreme
+    # under the null the test rejects at about its level
+    rejections = sum(permutation_test(rng.normal(size=8), rng.normal(size=8), n_resamples=2000, seed=k) <= 0.05
+                     for k in range(200))
+    assert rejections / 200 <= 0.09
+    # 3 seeds against 3, exact over the 20 splits: complete separation is p = 1/20 one-sided, 2/20 two-sided
+    assert permutation_test([5.0, 6.0, 7.0], [1.0, 2.0, 3.0], "greater") == pytest.approx(1 / 20)
+    assert permutation_test([5.0, 6.0, 7.0], [1.0, 2.0, 3.0]) == pytest.approx(2 / 20)
+    with pytest.raises(ValueError, match="alternative='bigger'"):
+        permutation_test([1.0], [2.0], "bigger")
+
+
+def test_claim_verdicts_over_three_seeds():
+    assert claim_verdict([5.0, 6.0, 7.0], [1.0, 2.0, 3.0], "greater") == ("holds", pytest.approx(0.05))
+    assert claim_verdict([1.0, 2.0, 3.0], [5.0, 6.0, 7.0], "greater")[0] == "does not hold"
+    assert claim_verdict([1.0, 5.0, 3.0], [2.0, 4.0, 3.5], "greater")[0] == "inconclusive"
 
 
 def test_stats_component_shares_sum_to_100():

@@ -1,6 +1,13 @@
-"""The numbers behind the paper's figures, as pure DataFrame -> DataFrame functions."""
+"""The numbers behind the paper's figures, as pure DataFrame -> DataFrame functions, and the
+statistics over seeds (bootstrap intervals, permutation tests) the claims are judged with."""
 from __future__ import annotations
 
+import itertools
+import math
+import warnings
+from typing import Sequence
+
+import numpy as np
 import pandas as pd
 
 from fleet_ray.config import SCHEMES
@@ -24,6 +31,25 @@ def learning_curve(metrics: pd.DataFrame, metric: str) -> pd.DataFrame:
     return out.sort_values(["scheme", "route_idx"], ignore_index=True)
 
 
+SAMPLE_KEYS = ["scenario", "scheme", "fleet_size", "seed"]  # one statistical sample per key
+
+
+def one_run_per_seed(metrics: pd.DataFrame) -> pd.DataFrame:
+    """Keep one run per (scenario, scheme, fleet size, seed): two folders of the same key (a re-run, a
+    copy) are one sample, not two. The run with the most evaluation rows is kept (ties: the first by
+    name), and a warning names the ones left out."""
+    if "run" not in metrics.columns or metrics.empty:
+        return metrics
+    rows = metrics.groupby(SAMPLE_KEYS + ["run"]).size().reset_index(name="n")
+    rows = rows.sort_values(SAMPLE_KEYS + ["n", "run"], ascending=[True] * len(SAMPLE_KEYS) + [False, True])
+    keep = rows.drop_duplicates(SAMPLE_KEYS)
+    dropped = sorted(set(rows["run"]) - set(keep["run"]))
+    if dropped:
+        warnings.warn(f"runs {dropped} repeat the (scenario, scheme, fleet_size, seed) of another run and are "
+                      "left out of the statistics (one sample per seed)", stacklevel=2)
+    return metrics[metrics["run"].isin(keep["run"])]
+
+
 def run_mean_reward(metrics: pd.DataFrame) -> pd.DataFrame:
     """One value per run: the fleet-mean reward per step of each evaluation, averaged over the routes
     (paper Scenario II: "mean rewards per step across the group ... then the average over 100 cycles")."""
@@ -32,13 +58,81 @@ def run_mean_reward(metrics: pd.DataFrame) -> pd.DataFrame:
     return per_route.groupby(keys)["reward_per_step"].mean().reset_index()
 
 
-def reward_vs_fleet_size(metrics: pd.DataFrame) -> pd.DataFrame:
-    """Mean and std over runs (seeds) of run_mean_reward, per scenario, scheme and fleet size."""
-    runs = run_mean_reward(metrics)
-    g = runs.groupby(["scenario", "scheme", "fleet_size"])["reward_per_step"]
-    out = g.agg(mean="mean", std="std", n_runs="count").reset_index()
-    out["std"] = out["std"].fillna(0.0)  # a single run has no spread
-    return out.sort_values(["scenario", "scheme", "fleet_size"], ignore_index=True)
+def reward_vs_fleet_size(metrics: pd.DataFrame, level: float = 0.95) -> pd.DataFrame:
+    """Mean, std and a bootstrap interval of the mean over seeds of run_mean_reward, per scenario,
+    scheme and fleet size; one run per seed (one_run_per_seed)."""
+    runs = run_mean_reward(one_run_per_seed(metrics))
+    rows = []
+    for (scen, sch, n), g in runs.groupby(["scenario", "scheme", "fleet_size"]):
+        x = g["reward_per_step"].to_numpy(float)
+        mean, lo, hi = bootstrap_ci(x, level)
+        rows.append(dict(scenario=scen, scheme=sch, fleet_size=n, mean=mean, std=float(np.std(x, ddof=1)) if len(x) > 1
+                         else 0.0, ci_lo=lo, ci_hi=hi, n_runs=len(x)))
+    cols = ["scenario", "scheme", "fleet_size", "mean", "std", "ci_lo", "ci_hi", "n_runs"]
+    return pd.DataFrame(rows, columns=cols).sort_values(cols[:3], ignore_index=True)
+
+
+def bootstrap_ci(values: Sequence[float], level: float = 0.95, n_boot: int = 10_000,
+                 seed: int = 0) -> tuple[float, float, float]:
+    """(mean, lo, hi): the percentile bootstrap interval of the mean at `level`. One value: (x, x, x).
+    With 3 seeds the interval is wide and covers less than `level` (a bootstrap of 3 values only
+    knows 10 distinct means): read it with the min-max beside it."""
+    x = np.asarray(values, dtype=float)
+    if x.size == 0:
+        return (math.nan, math.nan, math.nan)
+    if x.size == 1:
+        return (float(x[0]),) * 3
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, x.size, size=(n_boot, x.size))].mean(axis=1)
+    a = (1.0 - level) / 2.0
+    return float(x.mean()), float(np.quantile(means, a)), float(np.quantile(means, 1.0 - a))
+
+
+def permutation_test(a: Sequence[float], b: Sequence[float], alternative: str = "two-sided",
+                     n_resamples: int = 20_000, seed: int = 0) -> float:
+    """p-value of the difference of means mean(a) - mean(b) under exchangeability of the labels. Exact
+    (every split) when there are at most n_resamples splits, else Monte Carlo with the observed split
+    counted. alternative: "greater" (a > b), "less" or "two-sided". With 3 seeds against 3 there are
+    20 splits, so the smallest p is 1/20 one-sided and 2/20 two-sided."""
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if x.size == 0 or y.size == 0:
+        raise ValueError(f"permutation_test needs two non-empty samples, got sizes {x.size} and {y.size}")
+    if alternative not in ("two-sided", "greater", "less"):
+        raise ValueError(f"alternative={alternative!r}: expected 'two-sided', 'greater' or 'less'")
+    pooled, n = np.concatenate([x, y]), x.size
+    observed = x.mean() - y.mean()
+    if math.comb(pooled.size, n) <= n_resamples:
+        idx = np.array(list(itertools.combinations(range(pooled.size), n)))
+        sums = pooled[idx].sum(axis=1)
+        diffs = sums / n - (pooled.sum() - sums) / y.size
+        extra = 0
+    else:
+        rng = np.random.default_rng(seed)
+        perm = np.argsort(rng.random((n_resamples, pooled.size)), axis=1)
+        diffs = pooled[perm[:, :n]].mean(axis=1) - pooled[perm[:, n:]].mean(axis=1)
+        extra = 1  # the observed split itself (Phipson & Smyth 2010)
+    tol = 1e-12 * max(1.0, abs(observed))
+    if alternative == "greater":
+        hits = np.sum(diffs >= observed - tol)
+    elif alternative == "less":
+        hits = np.sum(diffs <= observed + tol)
+    else:
+        hits = np.sum(np.abs(diffs) >= abs(observed) - tol)
+    return float((hits + extra) / (diffs.size + extra))
+
+
+def claim_verdict(a: Sequence[float], b: Sequence[float], expect: str, alpha: float = 0.05) -> tuple[str, float]:
+    """(verdict, p) of a claim "a is `expect` than b" ("greater" or "less") over seeds: "holds" if the
+    one-sided permutation test rejects equality at alpha in the claimed direction, "does not hold" if
+    it does in the other, else "inconclusive"."""
+    if expect not in ("greater", "less"):
+        raise ValueError(f"expect={expect!r}: expected 'greater' or 'less'")
+    p = permutation_test(a, b, expect)
+    if p <= alpha:
+        return "holds", p
+    other = "less" if expect == "greater" else "greater"
+    p_other = permutation_test(a, b, other)
+    return ("does not hold", p) if p_other <= alpha else ("inconclusive", p)
 
 
 def update_times(timings: pd.DataFrame) -> pd.DataFrame:

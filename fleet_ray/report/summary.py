@@ -76,7 +76,9 @@ def _summary_markdown(t: RunTables, rvf: pd.DataFrame, times: pd.DataFrame, figs
              "## Runs (last evaluation of every vehicle, fleet mean)", "", markdown_table(_runs_table(t)), "",
              "## Reward per step against fleet size",
              "", "Per run: the fleet-mean reward per step of each evaluation, averaged over the training "
-             "routes; then mean and std over the runs (seeds) of each scheme and fleet size.", "",
+             "routes; then, over the seeds of each scheme and fleet size (one run per seed), the mean, the std and "
+             "the 95 % percentile-bootstrap interval of the mean (`ci_lo`, `ci_hi`; with 3 seeds it is wide "
+             "and covers less than 95 %).", "",
              markdown_table(rvf), ""]
     lines += ["## Group / central update cost", ""]
     if times.empty:
