@@ -55,6 +55,9 @@ def test_probe_reports_gaps_only_for_operable_actions():
     learner, probe = _learner_and_probe(speed=15.0)
     res = probe_critic(learner, [probe], horizon=3, rollouts=1)
     assert res["num_gaps"] >= 1 and 0.0 <= res["sign_agreement"] <= 1.0
+    assert np.isnan(res["mc_self_agreement"])  # one rollout: no halves to compare
+    res = probe_critic(learner, [probe], horizon=3, rollouts=2)
+    assert 0.0 <= res["mc_self_agreement"] <= 1.0
 
 
 def test_probe_states_are_fixed_and_each_has_a_gear_choice():
@@ -93,7 +96,7 @@ def test_a_run_reports_the_critic_probe_without_touching_learning(tmp_path, bc_c
     run(off, tmp_path / "off", quiet=True)
     m_on = pd.read_parquet(tmp_path / "on" / "metrics.parquet").sort_values("route_idx")
     m_off = pd.read_parquet(tmp_path / "off" / "metrics.parquet").sort_values("route_idx")
-    probe_cols = ["probe_sign_agreement", "probe_gap_mae", "probe_critic_bias"]
+    probe_cols = ["probe_sign_agreement", "probe_gap_mae", "probe_critic_bias", "probe_mc_self_agreement"]
     assert m_on[probe_cols].iloc[0].isna().all()  # route 0: (0 + 1) % 2 != 0
     assert m_on[["probe_gap_mae", "probe_critic_bias"]].iloc[1].notna().all()  # route 1 probed
     assert m_off[probe_cols].isna().all().all()

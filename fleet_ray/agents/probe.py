@@ -74,26 +74,37 @@ def _v(learner: MPOLearner, obs: np.ndarray) -> float:
 
 def probe_critic(learner: MPOLearner, probes: list[Probe], horizon: int = 200, rollouts: int = 4,
                  seed: int = 0) -> dict[str, Any]:
-    """Critic vs Monte-Carlo gaps Q(s, k) - Q(s, greedy k) over operable actions k != greedy."""
+    """Critic vs Monte-Carlo gaps Q(s, k) - Q(s, greedy k) over operable actions k != greedy.
+
+    `mc_self_agreement` is the Monte-Carlo estimate's own noise floor: the sign agreement of the gaps
+    from the first half of the rollouts with those from the second half (NaN with one rollout). A
+    critic cannot be judged more precisely than that: sign agreement near it is as good as the
+    probe can tell."""
     rng = np.random.default_rng(seed)
-    rows, crit_gaps, mc_gaps = [], [], []
+    rows, crit_gaps, mc_gaps, half_gaps = [], [], [], []
     for p in probes:
         q, operable, probs = critic_values(learner, p.obs)
         greedy = int(np.argmax(probs))
         mc = np.full(len(q), np.nan)
+        halves = np.full((2, len(q)), np.nan)
         for k in np.flatnonzero(operable):
-            mc[k] = float(np.mean([mc_return(learner, p, int(k), horizon, learner.cfg.gamma, rng)
-                                   for _ in range(rollouts)]))
+            returns = [mc_return(learner, p, int(k), horizon, learner.cfg.gamma, rng) for _ in range(rollouts)]
+            mc[k] = float(np.mean(returns))
+            if rollouts >= 2:
+                halves[:, k] = np.mean(returns[:rollouts // 2]), np.mean(returns[rollouts // 2:])
         for k in np.flatnonzero(operable):
             if k != greedy:
                 crit_gaps.append(q[k] - q[greedy])
                 mc_gaps.append(mc[k] - mc[greedy])
+                half_gaps.append(halves[:, k] - halves[:, greedy])
         rows.append({"obs": [float(x) for x in p.obs], "greedy": greedy, "probs": probs.tolist(),
                      "critic_q": q.tolist(), "mc_q": mc.tolist()})
     c, m = np.asarray(crit_gaps), np.asarray(mc_gaps)
     bias = [r["critic_q"][r["greedy"]] - r["mc_q"][r["greedy"]] for r in rows]
     return {"probes": rows, "num_gaps": int(len(c)),
             "critic_bias": float(np.mean(bias)) if bias else float("nan"),
+            "mc_self_agreement": float(np.mean([np.sign(h[0]) == np.sign(h[1]) for h in half_gaps]))
+            if half_gaps and rollouts >= 2 else float("nan"),
             "sign_agreement": float(np.mean(np.sign(c) == np.sign(m))) if len(c) else float("nan"),
             "gap_mae": float(np.mean(np.abs(c - m))) if len(c) else float("nan"),
             "mc_gap_mean": float(np.mean(m)) if len(m) else float("nan"),

@@ -29,7 +29,7 @@ from fleet_ray.schemes import scheme
 
 STOCHASTIC_METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
 # Critic probe columns of a metrics row (NaN on routes without a probe; fleet.critic_probe_every).
-PROBE_METRICS = ("probe_sign_agreement", "probe_gap_mae", "probe_critic_bias")
+PROBE_METRICS = ("probe_sign_agreement", "probe_gap_mae", "probe_critic_bias", "probe_mc_self_agreement")
 
 
 def vehicle_seed(seed: int, vehicle_id: int) -> int:
@@ -193,7 +193,7 @@ class Vehicle:
                            seed=int(np.random.SeedSequence([vehicle_seed(self.cfg.seed, self.id), self.routes_done, 1])
                                     .generate_state(1)[0]))
         return {"probe_sign_agreement": res["sign_agreement"], "probe_gap_mae": res["gap_mae"],
-                "probe_critic_bias": res["critic_bias"]}
+                "probe_critic_bias": res["critic_bias"], "probe_mc_self_agreement": res["mc_self_agreement"]}
 
     def run_route(self, exchange: Exchange) -> tuple[dict[str, Any], list[SegmentOutput]]:
         """A whole route against an exchange (used by the Ray actor; asynchronous sharing)."""

@@ -26,6 +26,7 @@ METRIC_COLUMNS: dict[str, pa.DataType] = {
     "stoch_shifts_per_km": pa.float64(),
     # the critic probe (NaN on routes without one; fleet.critic_probe_every)
     "probe_sign_agreement": pa.float64(), "probe_gap_mae": pa.float64(), "probe_critic_bias": pa.float64(),
+    "probe_mc_self_agreement": pa.float64(),
 }
 TIMING_COLUMNS: dict[str, pa.DataType] = {
     "run_id": pa.string(), "kind": pa.string(), "vehicle": pa.int64(), "index": pa.int64(),
@@ -91,7 +92,7 @@ class TensorBoardLogger:
         for k in FLEET_METRICS:
             if f"stoch_{k}" in row:
                 self.scalar(f"vehicle_{v}/stochastic/{k}", row[f"stoch_{k}"], r)
-        for k in ("probe_sign_agreement", "probe_gap_mae", "probe_critic_bias"):
+        for k in ("probe_sign_agreement", "probe_gap_mae", "probe_critic_bias", "probe_mc_self_agreement"):
             if k in row:  # NaN (no probe this route) is skipped by scalar()
                 self.scalar(f"vehicle_{v}/critic_probe/{k[6:]}", row[k], r)
         done = self._by_route.setdefault(r, {})
