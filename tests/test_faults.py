@@ -80,11 +80,18 @@ def test_killed_coordinator_is_restarted_from_its_checkpoint_and_the_run_complet
     assert m.group_version.max() > 3
 
 
+def _as_from_a_terminal() -> None:
+    """The driver as a user starts it: SIGINT at its default. A suite launched in the background by a
+    non-interactive shell inherits SIGINT ignored, and Python then installs no Ctrl-C handler."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _train(run_dir: Path, bc_cache: Path, *extra: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen([sys.executable, "-m", "fleet_ray.train", "preset=smoke", "ray=local", f"bc_cache_dir={bc_cache}",
                              "fleet.num_routes=4", f"hydra.run.dir={run_dir}", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=_as_from_a_terminal)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
