@@ -54,10 +54,13 @@ def _check_run(tmp_path, cfg, lockstep: bool = True):
     g = t[t.kind == "group_update"].sort_values("index")
     for _, rows in m.sort_values("route_idx").groupby("vehicle"):  # each vehicle meets ever newer versions
         assert rows.group_version.is_monotonic_increasing
-    # Two contributors until vehicle 2 has sent its first; three while all drive; two after vehicle 0 left
-    # (on Ray the first updates may see fewer: the coordinator works with what has arrived).
+    # Two contributors until vehicle 2 has sent its first; three while all drive; two after vehicle 0 left.
+    # On Ray the first updates may see fewer (the coordinator works with what has arrived), and vehicle 0
+    # may be the last to finish its route 1, so the last update may still hold its contribution.
     assert (g.n_agents.iloc[0] == 2 if lockstep else g.n_agents.iloc[0] <= 2)
-    assert g.n_agents.max() == 3 and g.n_agents.iloc[-1] == 2
+    assert g.n_agents.max() == 3
+    if lockstep:
+        assert g.n_agents.iloc[-1] == 2
     joined = m[(m.vehicle == 2)].sort_values("route_idx")
     assert joined.group_version.iloc[0] > 0  # it learnt towards the fleet's current group policy at once
     return m, t
