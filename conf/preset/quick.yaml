@@ -9,7 +9,7 @@ agent:
   hidden_sizes: [128, 128, 128]
   batch_size: 512
   num_batches: 20  # 80 policy steps per route: with 5 the gear schedule never moved (docs/learner.md)
-  actor_lr: 1.0e-4  # the paper's; 3e-4 gave gains back once 20 batches moved the gear head (docs/learner.md, round 6)
+  actor_lr: 1.0e-4  # the paper's; 3e-4 gave gains back once 20 batches moved the gear head (docs/learner.md, item 6)
   num_action_samples: 10
   replay_capacity: 300000
   min_replay_size: 512

@@ -34,7 +34,7 @@ class MPOConfig:
     group_kl_tolerance_continuous: float = 0.05  # eps_g_mu: free KL band of the torque part before lambda_c applies
     # Trust region around the starting policy (the anchor; docs/learner.md): E KL(pi_0 || pi) per part.
     # 0 switches a part's bound off (the paper's plain MPO).
-    anchor_kl_continuous: float = 0.001  # docs/learner.md, "The upshift floor": 0.005 before
+    anchor_kl_continuous: float = 0.001  # 0.005 before item 6 of docs/learner.md "Learning that pays off"
     anchor_kl_discrete: float = 0.3
     init_alpha_anchor: float = 1.0
     init_temperature: float = 1.0  # eta_c, eta_d at start
