@@ -103,3 +103,15 @@ def test_a_run_reports_the_critic_probe_without_touching_learning(tmp_path, bc_c
     cols = ["reward_per_step", "mpg", "accel_rmse", "shifts_per_km", "fuel_g"]
     pd.testing.assert_frame_equal(m_on[cols].reset_index(drop=True), m_off[cols].reset_index(drop=True))
     assert "vehicle_0/critic_probe/critic_bias" in tb_tags(tmp_path / "on" / "tb")
+
+
+def test_bad_critic_probe_settings_are_refused_by_name():
+    import pytest
+
+    from fleet_ray.config import FleetConfig
+    from fleet_ray.validation import ConfigError
+
+    with pytest.raises(ConfigError, match=r"fleet.critic_probe_every=-1: expected an integer >= 0 \(0 = off\)"):
+        FleetConfig(critic_probe_every=-1)
+    with pytest.raises(ConfigError, match=r"fleet.critic_probe_rollouts=0: expected an integer >= 1"):
+        FleetConfig(critic_probe_rollouts=0)

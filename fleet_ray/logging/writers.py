@@ -92,8 +92,8 @@ class TensorBoardLogger:
         for k in FLEET_METRICS:
             if f"stoch_{k}" in row:
                 self.scalar(f"vehicle_{v}/stochastic/{k}", row[f"stoch_{k}"], r)
-        for k in ("probe_sign_agreement", "probe_gap_mae", "probe_critic_bias", "probe_mc_self_agreement"):
-            if k in row:  # NaN (no probe this route) is skipped by scalar()
+        for k in row:
+            if k.startswith("probe_"):  # NaN (no probe this route) is skipped by scalar()
                 self.scalar(f"vehicle_{v}/critic_probe/{k[6:]}", row[k], r)
         done = self._by_route.setdefault(r, {})
         done[v] = row
