@@ -20,6 +20,7 @@ defaults:
   - optional preset_scenario: ${preset}_${scenario}
 
 seed: 0
+variant: ""  # a name for an ablation of the scheme; the report shows <algo>/<variant>
 resume: false
 bc_cache_dir: ""  # "" = ~/.cache/fleet_ray
 

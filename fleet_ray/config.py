@@ -5,6 +5,7 @@ passes typed objects down; nothing below it reads a DictConfig.
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -102,6 +103,9 @@ class RayConfig:
 class RunConfig:
     algo: str = "shared"  # learning scheme, one of SCHEMES
     seed: int = 0
+    # A name for a variant of the scheme (an ablation, e.g. "eps_g0"): written to metrics.parquet, and
+    # the report shows the scheme as "<algo>/<variant>" apart from the plain scheme. "" = none.
+    variant: str = ""
     env: EnvConfig = field(default_factory=EnvConfig)
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     agent: MPOConfig = field(default_factory=MPOConfig)
@@ -116,5 +120,7 @@ class RunConfig:
     def __post_init__(self) -> None:
         require(self.algo in SCHEMES, "algo", self.algo, f"one of {list(SCHEMES)}")
         require(self.seed >= 0, "seed", self.seed, "an integer >= 0")
+        require(re.fullmatch(r"[A-Za-z0-9_.=-]*", self.variant) is not None, "variant", self.variant,
+                "letters, digits and _ . = - only (or empty)")
         require(self.bc_steps >= 1, "bc_steps", self.bc_steps, "an integer >= 1")
         require(self.bc_epochs >= 1, "bc_epochs", self.bc_epochs, "an integer >= 1")

@@ -130,6 +130,29 @@ def test_group_moves_towards_the_agent_with_the_better_advantage(scale):
         assert diag["kl_group_agent_1"] < 0.1 < diag["kl_group_agent_0"]
 
 
+def test_without_advantage_weighting_the_group_is_the_plain_average():
+    """sharing.advantage_weighting=false (the zeta = 1 ablation): the critics no longer matter, so the
+    good and the bad agent of the test above weigh equally and the group sits between them."""
+    hidden = [8]
+    good = constant_policy(hidden, 0.6, 0.2, [-1.0, 0.0, 1.0])
+    bad = constant_policy(hidden, -0.6, 0.2, [1.0, 0.0, -1.0])
+    rng = np.random.default_rng(2)
+    st = lambda: rng.uniform(OBS.low, OBS.high, (128, 6)).astype(np.float32)
+    states = [st(), st()]
+    results = []
+    for scale in (2.0, -2.0):  # the critics flip which agent is better
+        crit = torque_critic(hidden, scale)
+        cs = [AgentContribution(0, bad, crit, states[0]), AgentContribution(1, good, crit, states[1])]
+        learner = GroupPolicyLearner(OBS, ACT, hidden, SharingConfig(regression_iterations=300, group_lr=1e-2,
+                                                                     advantage_weighting=False), seed=0)
+        _, diag = learner.update(cs)
+        assert diag["zeta_mean_0"] == pytest.approx(1.0) and diag["zeta_mean_1"] == pytest.approx(1.0)
+        results.append(group_outputs(learner, states[0]))
+    (m1, _, p1), (m2, _, p2) = results
+    assert m1 == pytest.approx(m2, abs=1e-6) and torch.allclose(p1, p2, atol=1e-6)
+    assert abs(m1) < 0.5  # between the agents (with the weights, scale 2 gives > 0.5: the test above)
+
+
 def test_update_reports_times_bytes_and_versions():
     hidden = [16, 16]
     rng = np.random.default_rng(3)

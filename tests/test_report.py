@@ -177,6 +177,34 @@ def test_report_skips_update_cost_without_group_updates(tmp_path):
     assert (tmp_path / "out" / "learning_curves_s1_diverse_n2.png") in files
 
 
+def test_report_has_the_claims_table_and_the_shipped_reference(tmp_path):
+    run = write_synthetic_run(tmp_path / "a", "shared", 2, 0)
+    summary = json.loads((run / "summary.json").read_text())
+    shipped = {"reward_per_step": -0.286, "mpg": 6.89, "accel_rmse": 0.091, "shifts_per_km": 2.63}
+    (run / "summary.json").write_text(json.dumps(summary | {"shipped": shipped}))
+    write_synthetic_run(tmp_path / "b", "individual", 2, 0, scenario="s1_diverse")  # no "shipped": a note
+    write_report([tmp_path], tmp_path / "out")
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert "## Claims (paper Section 5)" in text and "not run" in text
+    assert "| s2_suburban | -0.286 | 6.89 |" in text
+    assert "no shipped-controller reference line for s1_diverse" in text
+    claims = pd.read_csv(tmp_path / "out" / "claims.csv")
+    assert {"claim", "paper", "ours", "test", "p", "verdict"} <= set(claims.columns)
+    assert load_runs([tmp_path]).shipped.set_index("scenario").loc["s2_suburban", "mpg"] == pytest.approx(6.89)
+
+
+def test_a_variant_is_its_own_scheme_in_the_report(tmp_path):
+    write_synthetic_run(tmp_path / "plain", "shared", 2, 0)
+    ablation = write_synthetic_run(tmp_path / "abl", "shared", 2, 0)
+    m = pd.read_parquet(ablation / "metrics.parquet")
+    m.assign(variant="zeta1").to_parquet(ablation / "metrics.parquet")
+    t = load_runs([tmp_path])
+    assert sorted(t.metrics["scheme"].unique()) == ["shared", "shared/zeta1"]
+    assert sorted(t.timings["scheme"].unique()) == ["shared", "shared/zeta1"]
+    rvf = reward_vs_fleet_size(t.metrics)  # one sample each: the ablation is not a second seed of shared
+    assert list(rvf["n_runs"]) == [1, 1]
+
+
 def test_cli_report_ok_and_fleet_size_filter(tmp_path, capsys):
     root = _sweep(tmp_path)
     assert report_main([str(root), "--out", str(tmp_path / "o"), "--fleet-size", "3"]) == 0

@@ -45,7 +45,7 @@ class RunOutputs:
     def on_route(self, row: Mapping[str, Any], segments: Iterable[SegmentOutput]) -> None:
         row = dict(row)
         self.busy_cpu_s += float(row.pop("eval_cpu_s", 0.0))
-        row.update(run_id=self.run_id, scheme=self.cfg.algo, scenario=self.cfg.scenario.name,
+        row.update(run_id=self.run_id, scheme=self.cfg.algo, variant=self.cfg.variant, scenario=self.cfg.scenario.name,
                    fleet_size=self.cfg.fleet.size, seed=self.cfg.seed, wall_time_s=time.time() - self.t0)
         key = (row["vehicle"], row["route_idx"])
         self.metrics.rows = [r for r in self.metrics.rows if (r["vehicle"], r["route_idx"]) != key]
@@ -65,7 +65,10 @@ class RunOutputs:
                 run_id=self.run_id, kind="learner_update", vehicle=v, index=i, n_agents=1,
                 t_total_s=seg.learner.get("update_time_s", _NAN), t_batch_sampling_s=_NAN,
                 t_advantage_weights_s=_NAN, t_loss_s=_NAN, t_backward_s=_NAN, t_optimizer_step_s=_NAN,
-                bytes_received=0, bytes_sent=seg.bytes_sent, wall_clock_s=time.time()))
+                bytes_received=0, bytes_sent=seg.bytes_sent, wall_clock_s=time.time(),
+                # how strongly the group term acted (issue "The paper's study": is sharing doing anything?)
+                policy_loss=float(seg.learner.get("policy_loss", _NAN)), loss_group=float(seg.learner.get("loss_group", _NAN)),
+                kl_group_c=float(seg.learner.get("kl_group_c", _NAN)), kl_group_d=float(seg.learner.get("kl_group_d", _NAN))))
         if timing_rows:
             self.timings.append(timing_rows)
 
@@ -83,7 +86,8 @@ class RunOutputs:
             t_advantage_weights_s=diag.get("t_advantage_weights_s", _NAN), t_loss_s=diag.get("t_loss_s", _NAN),
             t_backward_s=diag.get("t_backward_s", _NAN), t_optimizer_step_s=diag.get("t_optimizer_step_s", _NAN),
             bytes_received=int(diag.get("bytes_received", 0)), bytes_sent=int(diag.get("bytes_sent", 0)),
-            wall_clock_s=diag.get("wall_clock_s", time.time()))])
+            wall_clock_s=diag.get("wall_clock_s", time.time()),
+            policy_loss=_NAN, loss_group=_NAN, kl_group_c=_NAN, kl_group_d=_NAN)])
 
     def finish(self, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
         wall = time.time() - self.t0

@@ -13,7 +13,8 @@ from tqdm import tqdm
 
 from fleet_ray.agents.bc import StartingPoint, clone_oem_policy
 from fleet_ray.config import RunConfig
-from fleet_ray.env import PowertrainEnv
+from fleet_ray.env import OEMController, PowertrainEnv, evaluate
+from fleet_ray.env.oem import SHIPPED
 from fleet_ray.fleet.checkpoint import CheckpointDir
 from fleet_ray.fleet.coordinator import Coordinator
 from fleet_ray.fleet.outputs import RunOutputs, summary_table
@@ -75,6 +76,9 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
     init, bc_report = start.policy, start.report
     probe = PowertrainEnv(scenario.eval_route, cfg.env, randomize=False)
     spaces = (probe.observation_space, probe.action_space)
+    # The controller every vehicle's clone starts from, on the same evaluation route: the report's
+    # reference line (one deterministic episode, about a second).
+    shipped = {k: float(v) for k, v in evaluate(OEMController(cfg.env, SHIPPED), scenario.eval_route, cfg.env).items()}
 
     outputs = RunOutputs(cfg, run_dir)
     done, last_rows = _routes_done(run_dir, cfg.fleet.size)
@@ -123,7 +127,7 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
         bar.close()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
-    summary = outputs.finish({**ray_stats, "interrupted": interrupted is not None,
+    summary = outputs.finish({**ray_stats, "interrupted": interrupted is not None, "shipped": shipped,
                               "bc": {k: v for k, v in bc_report.items() if isinstance(v, (int, float, str))}})
     if interrupted is not None:
         log.warning("run interrupted after %d of %d routes; continue it with resume=true", summary["rows"], total)

@@ -27,6 +27,7 @@ METRIC_COLUMNS: dict[str, pa.DataType] = {
     # the critic probe (NaN on routes without one; fleet.critic_probe_every)
     "probe_sign_agreement": pa.float64(), "probe_gap_mae": pa.float64(), "probe_critic_bias": pa.float64(),
     "probe_mc_self_agreement": pa.float64(),
+    "variant": pa.string(),  # RunConfig.variant ("" = the plain scheme)
 }
 TIMING_COLUMNS: dict[str, pa.DataType] = {
     "run_id": pa.string(), "kind": pa.string(), "vehicle": pa.int64(), "index": pa.int64(),
@@ -34,6 +35,9 @@ TIMING_COLUMNS: dict[str, pa.DataType] = {
     "t_advantage_weights_s": pa.float64(), "t_loss_s": pa.float64(), "t_backward_s": pa.float64(),
     "t_optimizer_step_s": pa.float64(), "bytes_received": pa.int64(), "bytes_sent": pa.int64(),
     "wall_clock_s": pa.float64(),
+    # learner updates: the MPO policy loss and the group term of Eq. (agent) (mean over the update's
+    # batches; NaN for other kinds, and loss_group NaN without a group policy)
+    "policy_loss": pa.float64(), "loss_group": pa.float64(), "kl_group_c": pa.float64(), "kl_group_d": pa.float64(),
 }
 FLEET_METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
 

@@ -35,9 +35,11 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def plot_learning_curves(metrics: pd.DataFrame, title: str, path: Path) -> Path:
+def plot_learning_curves(metrics: pd.DataFrame, title: str, path: Path,
+                         reference: dict[str, float] | None = None) -> Path:
     """fig:scenario1results / scenario3results: per scheme (column) and metric (row), the fleet mean
-    after each training route with the min-max band of the vehicles."""
+    after each training route with the min-max band of the vehicles; `reference` (the shipped
+    controller's figures on the same evaluation route) as a dashed line on every panel."""
     schemes = scheme_order(metrics["scheme"])
     fig, axes = plt.subplots(len(CURVE_METRICS), len(schemes), figsize=(max(6.0, 3.6 * len(schemes)), 9),
                              squeeze=False, sharex=True, sharey="row")
@@ -49,6 +51,8 @@ def plot_learning_curves(metrics: pd.DataFrame, title: str, path: Path) -> Path:
             x = c["route_idx"] + 1
             ax.plot(x, c["mean"], marker="o", ms=3, label="fleet mean")
             ax.fill_between(x, c["min"], c["max"], alpha=0.3, label="vehicle min-max")
+            if reference and metric in reference:
+                ax.axhline(reference[metric], color="k", ls="--", lw=1, label="shipped controller")
             ax.grid(alpha=0.3)
             ax.xaxis.set_major_locator(MaxNLocator(integer=True))
             if row == 0:
@@ -62,18 +66,25 @@ def plot_learning_curves(metrics: pd.DataFrame, title: str, path: Path) -> Path:
     return _save(fig, path)
 
 
-def plot_reward_vs_fleet_size(summary: pd.DataFrame, title: str, path: Path) -> Path:
-    """fig:scenario2results: mean +- std (over runs) of the fleet's reward per step against fleet size."""
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for scheme in scheme_order(summary["scheme"]):
-        s = summary[summary["scheme"] == scheme].sort_values("fleet_size")
-        ax.errorbar(s["fleet_size"], s["mean"], yerr=s["std"], marker="o", capsize=3, label=_label(scheme))
-    _size_ticks(ax, summary["fleet_size"])
-    ax.set_xlabel("fleet size (vehicles)")
-    ax.set_ylabel("mean reward per step")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title)
+def plot_reward_vs_fleet_size(summary: pd.DataFrame, title: str, path: Path,
+                              spread: pd.DataFrame | None = None) -> Path:
+    """fig:scenario2results: the fleet's mean reward per step against fleet size, mean over seeds
+    with the 95 % bootstrap interval; with `spread` (same columns) a second panel, the spread
+    across vehicles against fleet size."""
+    panels = [(summary, "mean reward per step")] + ([(spread, "spread across vehicles (max - min)")]
+                                                    if spread is not None and not spread.empty else [])
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4), squeeze=False)
+    for ax, (df, ylabel) in zip(axes[0], panels):
+        for scheme in scheme_order(df["scheme"]):
+            s = df[df["scheme"] == scheme].sort_values("fleet_size")
+            yerr = [(s["mean"] - s["ci_lo"]).clip(lower=0), (s["ci_hi"] - s["mean"]).clip(lower=0)]
+            ax.errorbar(s["fleet_size"], s["mean"], yerr=yerr, marker="o", capsize=3, label=_label(scheme))
+        _size_ticks(ax, df["fleet_size"])
+        ax.set_xlabel("fleet size (vehicles)")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"{title} (mean over seeds, 95 % bootstrap interval)")
     return _save(fig, path)
 
 

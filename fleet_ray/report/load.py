@@ -1,8 +1,9 @@
 """Finding run folders and reading their Parquet tables (schema: docs/outputs.md)."""
 from __future__ import annotations
 
+import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
 
@@ -25,6 +26,9 @@ class RunTables:
     metrics: pd.DataFrame
     timings: pd.DataFrame  # may be empty
     run_dirs: list[Path]
+    # The shipped controller on each scenario's evaluation route (summary.json "shipped"; runs made
+    # before it was recorded have none): one row per scenario, the metrics as columns.
+    shipped: pd.DataFrame = field(default_factory=pd.DataFrame)
 
 
 def find_run_dirs(paths: Iterable[str | Path]) -> list[Path]:
@@ -53,13 +57,19 @@ def load_runs(paths: Iterable[str | Path]) -> RunTables:
     """Read metrics.parquet (and timings.parquet where present) of every run below `paths`."""
     run_dirs = find_run_dirs(paths)
     root = run_dirs[0].parent if len(run_dirs) == 1 else Path(os.path.commonpath(run_dirs))
-    metrics, timings = [], []
+    metrics, timings, shipped = [], [], {}
     for d in run_dirs:
         name = str(d.relative_to(root)) if d != root else d.name
         m = _read(d / METRICS_FILE, REQUIRED_METRIC_COLUMNS)
         if m.empty:
             continue
+        if "variant" in m.columns:  # an ablation is its own scheme in every table and figure
+            variant = m["variant"].fillna("").astype(str)
+            m = m.assign(scheme=m["scheme"].where(variant == "", m["scheme"] + "/" + variant))
         metrics.append(m.assign(run=name))
+        ref = _shipped(d / "summary.json")
+        if ref:
+            shipped.setdefault(str(m.iloc[0]["scenario"]), ref)
         if (d / TIMINGS_FILE).exists():
             t = _read(d / TIMINGS_FILE, REQUIRED_TIMING_COLUMNS)
             first = m.iloc[0]
@@ -70,5 +80,15 @@ def load_runs(paths: Iterable[str | Path]) -> RunTables:
                           f"every {METRICS_FILE} found is empty")
     timing_df = pd.concat(timings, ignore_index=True) if timings else pd.DataFrame(
         columns=list(REQUIRED_TIMING_COLUMNS) + ["run", "scheme", "scenario", "fleet_size", "seed"])
-    return RunTables(pd.concat(metrics, ignore_index=True), timing_df, run_dirs)
+    shipped_df = pd.DataFrame([{"scenario": k, **v} for k, v in sorted(shipped.items())])
+    return RunTables(pd.concat(metrics, ignore_index=True), timing_df, run_dirs, shipped_df)
+
+
+def _shipped(summary: Path) -> dict[str, float]:
+    """summary.json's "shipped" figures, or {} (no summary yet, or one from before they were recorded)."""
+    try:
+        ref = json.loads(summary.read_text()).get("shipped", {})
+    except (OSError, ValueError, AttributeError):
+        return {}
+    return {k: float(v) for k, v in ref.items() if isinstance(v, (int, float))} if isinstance(ref, dict) else {}
 

@@ -7,9 +7,10 @@ from typing import Iterable, Sequence
 import pandas as pd
 
 from fleet_ray.report import figures
+from fleet_ray.report.claims import LAST, claims_table, run_figures
 from fleet_ray.report.load import RunTables, load_runs
-from fleet_ray.report.stats import (COMPONENTS, final_evaluations, reward_vs_fleet_size, scheme_order,
-                                    update_times)
+from fleet_ray.report.stats import (COMPONENTS, bootstrap_ci, final_evaluations, reward_vs_fleet_size,
+                                    scheme_order, sharing_activity, update_times)
 
 
 def markdown_table(df: pd.DataFrame, floatfmt: str = ".4g") -> str:
@@ -41,8 +42,13 @@ def write_report(paths: Iterable[str | Path], out_dir: str | Path, fleet_sizes: 
     written: list[Path] = []
     notes: list[str] = []
     rvf = reward_vs_fleet_size(t.metrics)
+    spread = spread_vs_fleet_size(t.metrics)
     times = update_times(t.timings)
+    refs = {r["scenario"]: r.drop("scenario").to_dict() for _, r in t.shipped.iterrows()} if not t.shipped.empty else {}
     for scen in sorted(t.metrics["scenario"].unique()):
+        if scen not in refs:
+            notes.append(f"no shipped-controller reference line for {scen}: its runs' summary.json has no "
+                         "\"shipped\" figures (made before they were recorded, or unfinished)")
         m = t.metrics[t.metrics["scenario"] == scen]
         for n in sorted(m["fleet_size"].unique()):
             if fleet_sizes and n not in fleet_sizes:
@@ -50,12 +56,12 @@ def write_report(paths: Iterable[str | Path], out_dir: str | Path, fleet_sizes: 
             mn = m[m["fleet_size"] == n]
             written.append(figures.plot_learning_curves(
                 mn, f"{scen}: learning progression, {n} vehicles (mean, min-max band)",
-                out / f"learning_curves_{scen}_n{n}.png"))
+                out / f"learning_curves_{scen}_n{n}.png", refs.get(scen)))
             written.append(figures.plot_distributions(
                 mn, f"{scen}: evaluations of {n}-vehicle fleets", out / f"distributions_{scen}_n{n}.png"))
         written.append(figures.plot_reward_vs_fleet_size(
             rvf[rvf["scenario"] == scen], f"{scen}: reward per step vs fleet size",
-            out / f"reward_vs_fleet_size_{scen}.png"))
+            out / f"reward_vs_fleet_size_{scen}.png", spread[spread["scenario"] == scen]))
         ts = times[times["scenario"] == scen]
         if ts.empty:
             notes.append(f"`update_cost_{scen}.png` not drawn: no group or central updates in the {scen} runs "
@@ -64,12 +70,25 @@ def write_report(paths: Iterable[str | Path], out_dir: str | Path, fleet_sizes: 
             written.append(figures.plot_update_cost(ts, f"{scen}: group / central policy update cost",
                                                     out / f"update_cost_{scen}.png"))
     summary = out / "summary.md"
-    summary.write_text(_summary_markdown(t, rvf, times, written, notes))
-    return written + [summary]
+    claims = claims_table(t.metrics)
+    claims.to_csv(out / "claims.csv", index=False)
+    summary.write_text(_summary_markdown(t, rvf, times, written, notes, claims))
+    return written + [out / "claims.csv", summary]
+
+
+def spread_vs_fleet_size(metrics: pd.DataFrame) -> pd.DataFrame:
+    """Per scenario, scheme and fleet size: the spread across vehicles (max - min reward/step over the
+    last evaluations, claims.run_figures), mean and 95 % bootstrap interval over seeds."""
+    runs = run_figures(metrics)
+    rows = []
+    for (scen, sch, n), g in runs.groupby(["scenario", "scheme", "fleet_size"]):
+        mean, lo, hi = bootstrap_ci(g["spread"].to_numpy(float))
+        rows.append(dict(scenario=scen, scheme=sch, fleet_size=n, mean=mean, ci_lo=lo, ci_hi=hi, n_runs=len(g)))
+    return pd.DataFrame(rows, columns=["scenario", "scheme", "fleet_size", "mean", "ci_lo", "ci_hi", "n_runs"])
 
 
 def _summary_markdown(t: RunTables, rvf: pd.DataFrame, times: pd.DataFrame, figs: list[Path],
-                      notes: list[str]) -> str:
+                      notes: list[str], claims: pd.DataFrame) -> str:
     schemes = ", ".join(scheme_order(t.metrics["scheme"]))
     lines = ["# fleet_ray report", "",
              f"{len(t.run_dirs)} run folder(s), {len(t.metrics)} evaluation rows; schemes: {schemes}.", "",
@@ -80,6 +99,22 @@ def _summary_markdown(t: RunTables, rvf: pd.DataFrame, times: pd.DataFrame, figs
              "the 95 % percentile-bootstrap interval of the mean (`ci_lo`, `ci_hi`; with 3 seeds it is wide "
              "and covers less than 95 %).", "",
              markdown_table(rvf), ""]
+    lines += ["## Claims (paper Section 5)", "",
+              f"Each claim judged over seeds (one run per seed) on the last {LAST} evaluations of every run, "
+              "with the 95 % bootstrap interval of the mean over seeds beside each figure; verdicts: holds "
+              "(one-sided permutation test p <= 0.05 in the claimed direction), does not hold (p <= 0.05 the "
+              "other way), inconclusive, not run (the runs it needs are missing), not tested (the runs' "
+              "scale cannot test it). With 3 seeds per side the smallest one-sided p is 0.05. Also in "
+              "`claims.csv`.", "", markdown_table(claims, ".2g"), ""]
+    if not t.shipped.empty:
+        lines += ["## The shipped controller on each evaluation route (the reference lines)", "",
+                  markdown_table(t.shipped), ""]
+    activity = sharing_activity(t.timings)
+    if not activity.empty:
+        lines += ["## Is the group term acting? (learner updates of the vehicles with a group policy)", "",
+                  "`share_active`: learner updates whose group loss of Eq. (agent) is non-zero (the group KL "
+                  "left its free band ε_g); the group loss next to the MPO policy loss; the median group KL "
+                  "per part.", "", markdown_table(activity, ".3g"), ""]
     lines += ["## Group / central update cost", ""]
     if times.empty:
         lines += ["No group-policy or central-learner updates in these runs.", ""]

@@ -26,6 +26,9 @@ class SharingConfig:
     # algo=subgroup: how many group policies the coordinator distils (vehicles clustered by the states
     # they visit; docs/sharing.md, "Subgroups"). 1 is the shared scheme.
     num_subgroups: int = 3
+    # The ablation the paper lacks (issue "The paper's study"): false = zeta = 1 for every agent and
+    # state, a plain average of the agents' policies in Eq. (regression); true = Eq. (advantage).
+    advantage_weighting: bool = True
 
     def __post_init__(self) -> None:
         require_positive("sharing.beta", self.beta)

@@ -121,7 +121,8 @@ class GroupPolicyLearner:
                                   self.cfg.value_action_sampling, self.cfg.num_action_samples, self.generator,
                                   self.cfg.eval_chunk_rows)
         tick = lap(times, "t_agent_targets_s", tick, self.device)
-        zeta = advantage_weights(targets.q_greedy, targets.v, self.cfg.beta, mask)
+        zeta = (advantage_weights(targets.q_greedy, targets.v, self.cfg.beta, mask) if self.cfg.advantage_weighting
+                else mask.to(targets.q_greedy.dtype))  # the zeta = 1 ablation
         pool = _Pool(states, mask, targets, zeta)
         tick = lap(times, "t_advantage_weights_s", tick, self.device)
 
