@@ -46,6 +46,18 @@ LEARNER_DIAG = ("loss_group", "kl_group_d", "kl_group_c", "temperature_d", "kl_e
 HOLDOUT_SEED = 90_001  # synthesis seed of the hold-out route; the training sets use synth_seed (0) onwards
 
 
+def group_evaluator(coordinator, env, cfg, eval_route):
+    """() -> the published policy's (subgroup 0's, with subgroups) greedy figures on eval_route."""
+    from fleet_ray.agents.learner import MPOLearner
+    actor = MPOLearner(env.observation_space, env.action_space, cfg.agent)
+
+    def group_eval() -> dict[str, float]:
+        actor.load_policy_weights(coordinator.latest().weights)
+        e = evaluate(lambda o: actor.act(o, greedy=True)[0], eval_route, cfg.env)
+        return {m: float(e[m]) for m in METRICS}
+    return group_eval
+
+
 def run_fleet(cfg, eval_route, log) -> list[dict]:
     """One serial fleet run; per route the fleet mean/min/max and every vehicle's figures."""
     torch.set_num_threads(cfg.agent.torch_threads)
@@ -60,6 +72,8 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
         env = PowertrainEnv(eval_route, cfg.env, randomize=False)
         coordinator = Coordinator(cfg, init, env.observation_space, env.action_space)
     latest = (lambda: coordinator.latest()) if coordinator else (lambda: None)
+    # The published group (or central) policy, greedy on the same route: is it better than its laggards?
+    group_eval = group_evaluator(coordinator, env, cfg, eval_route) if coordinator else None
     # The start: every vehicle's greedy policy before it has learned anything (the no-collapse reference).
     start_evals = [evaluate(lambda o, v=v: v.learner.act(o, greedy=True)[0], eval_route, cfg.env) for v in vehicles]
     rows = [{"route": -1, "wall_s": 0.0, "vehicles": [{m: float(e[m]) for m in METRICS} for e in start_evals],
@@ -90,6 +104,8 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
                "vehicles": [{m: float(e[m]) for m in METRICS}
                             | {k: float(e[k]) for k in PROBE_METRICS if np.isfinite(e.get(k, np.nan))} for e in evals],
                "learner": {k: float(np.mean(x)) for k, x in diag.items()}}
+        if group_eval is not None:
+            row["group"] = group_eval()
         for m in METRICS:
             vals = [e[m] for e in evals]
             row[m] = {"mean": float(np.mean(vals)), "min": float(np.min(vals)), "max": float(np.max(vals))}
@@ -98,7 +114,8 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
             f"{row['reward_per_step']['max']:.4f}]  mpg {row['mpg']['mean']:.3f}  rmse {row['accel_rmse']['mean']:.3f}  "
             f"shifts/km {row['shifts_per_km']['mean']:.2f} (max {row['shifts_per_km']['max']:.2f})  "
             f"anchor KL c/d {row['learner'].get('kl_anchor_c', 0):.4f}/{row['learner'].get('kl_anchor_d', 0):.3f} "
-            f"alpha {row['learner'].get('alpha_anchor_c', 0):.2f}/{row['learner'].get('alpha_anchor_d', 0):.2f}  {row['wall_s']}s")
+            f"alpha {row['learner'].get('alpha_anchor_c', 0):.2f}/{row['learner'].get('alpha_anchor_d', 0):.2f}  "
+            + (f"group {row['group']['reward_per_step']:.4f}  " if "group" in row else "") + f"{row['wall_s']}s")
     return rows
 
 
