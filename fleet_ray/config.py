@@ -103,7 +103,7 @@ class RayConfig:
 class RunConfig:
     algo: str = "shared"  # learning scheme, one of SCHEMES
     seed: int = 0
-    # A name for a variant of the scheme (an ablation, e.g. "eps_g0"): written to metrics.parquet, and
+    # A name for a variant of the scheme (an ablation, e.g. "zeta1"): written to metrics.parquet, and
     # the report shows the scheme as "<algo>/<variant>" apart from the plain scheme. "" = none.
     variant: str = ""
     env: EnvConfig = field(default_factory=EnvConfig)

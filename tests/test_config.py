@@ -117,6 +117,15 @@ def test_bad_values_raise_typed_errors_in_process():
         _compose("fleet.size=-1")
     with pytest.raises(ConfigError, match=r"ray\.address"):
         _compose("ray=cluster", "ray.address=")
+    with pytest.raises(ConfigError, match=r"variant='a/b'"):
+        _compose("variant=a/b")
+
+
+def test_the_group_kl_has_no_free_band_by_default():
+    """conf/agent/mpo.yaml: the plain Eq. (agent) (docs/learner.md, item 7); the dataclass keeps 0.05."""
+    cfg = _compose("preset=quick")
+    assert (cfg.agent.group_kl_tolerance_discrete, cfg.agent.group_kl_tolerance_continuous) == (0.0, 0.0)
+    assert _compose("variant=eps_g005").variant == "eps_g005"
 
 
 @pytest.mark.parametrize("override,expected", [

@@ -31,7 +31,7 @@ def test_the_study_has_every_run_the_claims_need_once():
     assert not any(o.startswith("scenario.route_length_s") for o in s2[0].overrides(scale))
     assert [r.part for r in study_runs(scale, ["s3"], [4])] == ["s3"] * 3
     ablation = [r for r in runs if r.part == "ablation" and r.seed == 0]
-    assert [r.name for r in ablation] == ["s2_suburban/shared-eps_g0_n5_s0", "s2_suburban/shared-zeta1_n5_s0"]
+    assert [r.name for r in ablation] == ["s2_suburban/shared-eps_g005_n5_s0", "s2_suburban/shared-zeta1_n5_s0"]
     assert "variant=zeta1" in ablation[1].overrides(scale) and "sharing.advantage_weighting=false" in ablation[1].overrides(scale)
 
 
@@ -60,14 +60,15 @@ def test_collect_refuses_an_interrupted_run_and_leaves_nothing(tmp_path):
 
 def test_one_real_run_is_collected_and_skipped_when_run_again(tmp_path, bc_cache):
     scale = SCALES["smoke"]
-    runs = [StudyRun("s2", "s2_suburban", "individual", 1, 0, 1, extra=(f"bc_cache_dir={bc_cache}",))]
+    runs = [StudyRun("s2", "s2_suburban", "individual", 1, 0, 1, extra=(f"bc_cache_dir={bc_cache}",), variant="abl")]
     logs: list[str] = []
     assert run_study(runs, scale, "smoke", tmp_path / "outputs", tmp_path / "results", ray_mode="serial",
                      log=logs.append) == 0
     res = tmp_path / "results" / "smoke" / runs[0].name
     assert is_done(runs[0], tmp_path / "results" / "smoke")
     m = pd.read_parquet(res / "metrics.parquet")
-    assert len(m) == 1 and m["scheme"].iloc[0] == "individual"
+    assert len(m) == 1 and m["scheme"].iloc[0] == "individual" and m["variant"].iloc[0] == "abl"
+    assert res.name == "individual-abl_n1_s0"
     summary = json.loads((res / "summary.json").read_text())
     assert not summary["interrupted"] and set(summary["shipped"]) >= {"reward_per_step", "mpg"}
     assert (res / ".hydra" / "overrides.yaml").is_file()
