@@ -39,6 +39,20 @@ class Scale:
     overrides: tuple[str, ...] = ()
     part_overrides: dict[str, tuple[str, ...]] = field(default_factory=dict)
     note: str = ""
+    route_length_s: float = 2500.0  # the preset's route length (part_overrides may halve it)
+    # CPU seconds one vehicle spends on one route of route_length_s (driving, learning, evaluating),
+    # measured on this project's 2-core machine; None = not measured (no estimate printed).
+    cpu_s_per_vehicle_route: float | None = None
+
+    def cost_cpu_s(self, run: "StudyRun") -> float | None:
+        """Estimated CPU seconds of one run (vehicles x routes x route length), or None."""
+        if self.cpu_s_per_vehicle_route is None:
+            return None
+        length = self.route_length_s
+        for o in self.part_overrides.get(run.part, ()):
+            if o.startswith("scenario.route_length_s="):
+                length = float(o.split("=", 1)[1])
+        return run.fleet_size * run.routes * length / self.route_length_s * self.cpu_s_per_vehicle_route
 
 
 SCALES: dict[str, Scale] = {
@@ -52,7 +66,9 @@ SCALES: dict[str, Scale] = {
                    part_overrides={p: ("scenario.route_length_s=1250", "fleet.update_interval_s=625")
                                    for p in ("s1", "s3")},
                    note="preset=quick (20 batches of 512 per update, 3x128 nets); S2 2,500 s routes, "
-                        "S1 and S3 1,250 s"),
+                        "S1 and S3 1,250 s",
+                   # 35-40 s per route for 5 vehicles, two runs side by side (benchmarks/learning.py, Dec 2026)
+                   cpu_s_per_vehicle_route=7.5),
     # The paper's Appendix B and its route counts; for a cluster.
     "paper": Scale("paper", {"s1": 100, "s2": 100, "s3": 60}, s2_sizes=(1, 2, 3, 5, 7, 10), s3_size=15,
                    note="preset=paper: the paper's Appendix B and route counts"),
@@ -173,6 +189,11 @@ def run_study(runs: Sequence[StudyRun], scale: Scale, scale_name: str, outputs: 
     todo = [r for r in runs if not is_done(r, res_root)]
     log(f"study scale={scale_name} ({scale.note}): {len(runs)} runs, {len(runs) - len(todo)} done, "
         f"{len(todo)} to run, {jobs} at a time; results in {res_root}")
+    costs = [scale.cost_cpu_s(r) for r in todo]
+    if todo and None not in costs:
+        cpu_h = sum(costs) / 3600
+        log(f"estimated {cpu_h:.1f} CPU hours, about {cpu_h / jobs:.1f} h of wall time with {jobs} at a time "
+            "(from the measured cost per vehicle-route on a 2-core machine)")
     if dry_run:
         for k, run in enumerate(todo, 1):
             log(f"[{k}/{len(todo)}] {run.name}: {' '.join(train_command(run, scale, out_root / run.name, ray_mode)[1:])}")
