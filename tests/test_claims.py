@@ -63,7 +63,7 @@ def test_a_planted_mpg_gain_holds_and_equal_samples_do_not():
 def test_missing_runs_say_not_run_and_every_claim_has_a_row():
     table = claims_table(_s2([7.6, 7.7, 7.65], [7.0, 7.1, 7.05]))
     assert len(table) == len(CLAIMS)
-    assert set(table["scenario"]) == {"I", "II", "III"}
+    assert set(table["scenario"]) == {"I", "II", "III", "II (ablation)"}
     assert (table[table["scenario"] == "III"]["verdict"] == "not run").all()
     # one fleet size only: the gap cannot grow; sizes 5, 7, 10 absent: the level-off is not tested
     assert _verdict(table, "the gap in mean reward/step")["verdict"] == "not run"
@@ -86,3 +86,13 @@ def test_a_repeated_seed_counts_once():
     with pytest.warns(UserWarning, match="one sample per seed"):
         figures = run_figures(pd.DataFrame(rows + copy))
     assert len(figures) == 6
+
+
+def test_the_ablation_rows_compare_the_variant_with_the_plain_scheme_at_five_vehicles():
+    rows = []
+    for seed in range(3):
+        rows += metrics_rows("s2_suburban", "shared", 5, seed, lambda r: -0.28, spread=0.002)
+        rows += metrics_rows("s2_suburban", "shared/eps_g005", 5, seed, lambda r: -0.28, spread=0.010 + 0.001 * seed)
+        rows += metrics_rows("s2_suburban", "shared", 10, seed, lambda r: -0.28, spread=0.05)  # another size: ignored
+    row = _verdict(claims_table(pd.DataFrame(rows)), "N = 5: the group KL without a free band")
+    assert row["verdict"] == "holds" and "shared/eps_g005" in row["ours"]
