@@ -75,11 +75,11 @@ SCALES: dict[str, Scale] = {
 }
 PARTS = ("s1", "s2", "s3", "ablation")
 # The ablations the paper lacks (issue "The paper's study"), shared learning on Scenario II at N = 5,
-# each against the plain shared run of the same seed: the group KL with the free band eps_g = 0.05
-# of the paper's Appendix B (the default is the plain Eq. (agent), eps_g = 0; docs/learner.md,
-# item 7), and the group policy distilled without advantage weighting (zeta = 1).
+# each against the plain shared run of the same seed: no free band around the group policy
+# (eps_g = 0, the plain Eq. (agent); docs/learner.md, item 7), and the group policy distilled
+# without advantage weighting (zeta = 1).
 ABLATIONS: dict[str, tuple[str, ...]] = {
-    "eps_g005": ("agent.group_kl_tolerance_discrete=0.05", "agent.group_kl_tolerance_continuous=0.05"),
+    "eps_g0": ("agent.group_kl_tolerance_discrete=0", "agent.group_kl_tolerance_continuous=0"),
     "zeta1": ("sharing.advantage_weighting=false",),
 }
 ALL_SCHEMES = ("individual", "shared", "impala", "modified_impala")

@@ -91,8 +91,8 @@ def test_a_repeated_seed_counts_once():
 def test_the_ablation_rows_compare_the_variant_with_the_plain_scheme_at_five_vehicles():
     rows = []
     for seed in range(3):
-        rows += metrics_rows("s2_suburban", "shared", 5, seed, lambda r: -0.28, spread=0.002)
-        rows += metrics_rows("s2_suburban", "shared/eps_g005", 5, seed, lambda r: -0.28, spread=0.010 + 0.001 * seed)
+        rows += metrics_rows("s2_suburban", "shared/eps_g0", 5, seed, lambda r: -0.28, spread=0.002)
+        rows += metrics_rows("s2_suburban", "shared", 5, seed, lambda r: -0.28, spread=0.010 + 0.001 * seed)
         rows += metrics_rows("s2_suburban", "shared", 10, seed, lambda r: -0.28, spread=0.05)  # another size: ignored
     row = _verdict(claims_table(pd.DataFrame(rows)), "N = 5: the group KL without a free band")
-    assert row["verdict"] == "holds" and "shared/eps_g005" in row["ours"]
+    assert row["verdict"] == "holds" and "shared/eps_g0" in row["ours"]

@@ -121,11 +121,12 @@ def test_bad_values_raise_typed_errors_in_process():
         _compose("variant=a/b")
 
 
-def test_the_group_kl_has_no_free_band_by_default():
-    """conf/agent/mpo.yaml: the plain Eq. (agent) (docs/learner.md, item 7); the dataclass keeps 0.05."""
+def test_the_group_kl_keeps_the_papers_free_band_and_a_variant_composes():
+    """eps_g = 0.05 (Appendix B) stays the default: round 7 measured 0 worse on the hold-out route
+    (docs/learner.md, item 7)."""
     cfg = _compose("preset=quick")
-    assert (cfg.agent.group_kl_tolerance_discrete, cfg.agent.group_kl_tolerance_continuous) == (0.0, 0.0)
-    assert _compose("variant=eps_g005").variant == "eps_g005"
+    assert (cfg.agent.group_kl_tolerance_discrete, cfg.agent.group_kl_tolerance_continuous) == (0.05, 0.05)
+    assert _compose("variant=eps_g0").variant == "eps_g0"
 
 
 @pytest.mark.parametrize("override,expected", [

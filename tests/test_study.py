@@ -31,7 +31,7 @@ def test_the_study_has_every_run_the_claims_need_once():
     assert not any(o.startswith("scenario.route_length_s") for o in s2[0].overrides(scale))
     assert [r.part for r in study_runs(scale, ["s3"], [4])] == ["s3"] * 3
     ablation = [r for r in runs if r.part == "ablation" and r.seed == 0]
-    assert [r.name for r in ablation] == ["s2_suburban/shared-eps_g005_n5_s0", "s2_suburban/shared-zeta1_n5_s0"]
+    assert [r.name for r in ablation] == ["s2_suburban/shared-eps_g0_n5_s0", "s2_suburban/shared-zeta1_n5_s0"]
     assert "variant=zeta1" in ablation[1].overrides(scale) and "sharing.advantage_weighting=false" in ablation[1].overrides(scale)
 
 

@@ -9,8 +9,3 @@ replay_capacity: 100000
 min_replay_size: 256
 # Gear E-step by enumeration of the 3 gear actions at the mean torque (docs/learner.md, "Learning that pays off").
 discrete_estep: exact
-# No free band around the group policy: the plain Eq. (agent), lambda * KL(pi_g || pi_i) from the first
-# nat (the paper's Appendix B lists eps_g = 0.05, read here as a free band; with it the group term
-# almost never acted). docs/learner.md, "Learning that pays off", item 7.
-group_kl_tolerance_discrete: 0.0
-group_kl_tolerance_continuous: 0.0

@@ -218,8 +218,8 @@ CLAIMS: tuple[Claim, ...] = (
           "shared the least spread (Fig. 8)", _compare(S3, "spread", "shared", "modified_impala", "less",
                                                       "spread across vehicles, last 5")),
     # Ours, not the paper's: the ablations of the sharing mechanism (fleet_ray.study.ABLATIONS, N = 5).
-    Claim("II (ablation)", "N = 5: the group KL without a free band cuts the spread across vehicles",
-          "— (the paper has no ablation)", _compare(S2, "spread", "shared", "shared/eps_g005", "less",
+    Claim("II (ablation)", "N = 5: the group KL without a free band (ε_g = 0) cuts the spread across vehicles",
+          "— (the paper has no ablation)", _compare(S2, "spread", "shared/eps_g0", "shared", "less",
                                                     "spread across vehicles, last 5", size=5)),
     Claim("II (ablation)", "N = 5: advantage-weighted distillation beats ζ ≡ 1 on reward/step",
           "— (the paper has no ablation)", _compare(S2, "last_reward", "shared", "shared/zeta1", "greater",
