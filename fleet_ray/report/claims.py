@@ -24,7 +24,6 @@ from fleet_ray.report.stats import bootstrap_ci, claim_verdict, one_run_per_seed
 
 LAST = 5
 STABLE_TOL = 0.002  # reward/step
-ALPHA = 0.05
 RUN_KEYS = ["run", "scenario", "scheme", "fleet_size", "seed"]
 
 
@@ -84,14 +83,14 @@ NOT_RUN = ("—", "—", float("nan"), "not run")
 
 
 def _compare(scenario: str, col: str, a: str, b: str, expect: str, label: str, size: int | None = None,
-             scale: float = 1.0, digits: int = 4):
+             digits: int = 4):
     """A claim 'col of scheme a is `expect` than of scheme b' on `scenario` (largest fleet size present)."""
     def judge(runs: pd.DataFrame):
         x, y = _values(runs, scenario, a, col, size), _values(runs, scenario, b, col, size)
         if len(x) < 2 or len(y) < 2:
             return NOT_RUN
-        verdict, p = claim_verdict(x.to_numpy() * scale, y.to_numpy() * scale, expect)
-        ours = f"{a} {fmt_interval(x * scale, digits)} vs {b} {fmt_interval(y * scale, digits)}"
+        verdict, p = claim_verdict(x.to_numpy(), y.to_numpy(), expect)
+        ours = f"{a} {fmt_interval(x, digits)} vs {b} {fmt_interval(y, digits)}"
         return ours, f"permutation test over seeds, one-sided ({label}: {a} {'>' if expect == 'greater' else '<'} {b})", p, verdict
     return judge
 
@@ -142,12 +141,6 @@ def _between(scenario: str, col: str, low: str, mid: str, high: str):
     return judge
 
 
-def _not_at_scale(reason: str):
-    def judge(runs: pd.DataFrame):
-        return "—", reason, float("nan"), "not tested"
-    return judge
-
-
 def _spread_levels_off(scenario: str):
     def judge(runs: pd.DataFrame):
         sizes = sorted(set(runs.loc[(runs["scenario"] == scenario) & (runs["scheme"] == "shared"), "fleet_size"]))
@@ -179,6 +172,7 @@ def _cross_scenario_spread(runs: pd.DataFrame):
 
 def _with_gain(runs: pd.DataFrame) -> pd.DataFrame:
     return runs.assign(gain=runs["last_reward"] - runs["first_reward"])
+
 
 CLAIMS: tuple[Claim, ...] = (
     Claim("I", "single route: individual learning varies less across vehicles than on diverse routes",

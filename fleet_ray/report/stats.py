@@ -61,10 +61,15 @@ def run_mean_reward(metrics: pd.DataFrame) -> pd.DataFrame:
 def reward_vs_fleet_size(metrics: pd.DataFrame, level: float = 0.95) -> pd.DataFrame:
     """Mean, std and a bootstrap interval of the mean over seeds of run_mean_reward, per scenario,
     scheme and fleet size; one run per seed (one_run_per_seed)."""
-    runs = run_mean_reward(one_run_per_seed(metrics))
+    return over_seeds(run_mean_reward(one_run_per_seed(metrics)), "reward_per_step", level)
+
+
+def over_seeds(runs: pd.DataFrame, col: str, level: float = 0.95) -> pd.DataFrame:
+    """One value per run (column `col`) -> per scenario, scheme and fleet size the mean, std and
+    `level` bootstrap interval of the mean over the runs (seeds), and how many there are."""
     rows = []
     for (scen, sch, n), g in runs.groupby(["scenario", "scheme", "fleet_size"]):
-        x = g["reward_per_step"].to_numpy(float)
+        x = g[col].to_numpy(float)
         mean, lo, hi = bootstrap_ci(x, level)
         rows.append(dict(scenario=scen, scheme=sch, fleet_size=n, mean=mean, std=float(np.std(x, ddof=1)) if len(x) > 1
                          else 0.0, ci_lo=lo, ci_hi=hi, n_runs=len(x)))

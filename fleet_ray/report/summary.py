@@ -9,7 +9,7 @@ import pandas as pd
 from fleet_ray.report import figures
 from fleet_ray.report.claims import LAST, claims_table, run_figures
 from fleet_ray.report.load import RunTables, load_runs
-from fleet_ray.report.stats import (COMPONENTS, bootstrap_ci, final_evaluations, reward_vs_fleet_size,
+from fleet_ray.report.stats import (COMPONENTS, final_evaluations, over_seeds, reward_vs_fleet_size,
                                     scheme_order, sharing_activity, update_times)
 
 
@@ -79,12 +79,7 @@ def write_report(paths: Iterable[str | Path], out_dir: str | Path, fleet_sizes: 
 def spread_vs_fleet_size(metrics: pd.DataFrame) -> pd.DataFrame:
     """Per scenario, scheme and fleet size: the spread across vehicles (max - min reward/step over the
     last evaluations, claims.run_figures), mean and 95 % bootstrap interval over seeds."""
-    runs = run_figures(metrics)
-    rows = []
-    for (scen, sch, n), g in runs.groupby(["scenario", "scheme", "fleet_size"]):
-        mean, lo, hi = bootstrap_ci(g["spread"].to_numpy(float))
-        rows.append(dict(scenario=scen, scheme=sch, fleet_size=n, mean=mean, ci_lo=lo, ci_hi=hi, n_runs=len(g)))
-    return pd.DataFrame(rows, columns=["scenario", "scheme", "fleet_size", "mean", "ci_lo", "ci_hi", "n_runs"])
+    return over_seeds(run_figures(metrics), "spread")
 
 
 def _summary_markdown(t: RunTables, rvf: pd.DataFrame, times: pd.DataFrame, figs: list[Path],
