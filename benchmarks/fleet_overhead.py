@@ -56,6 +56,19 @@ def main() -> None:
         s = run(cfg, Path(d) / "run", quiet=True)
         driver_cpu = time.process_time() - c0  # BC (cached), outputs, ray.wait: the driver's share
     loop, busy = s["loop_s"], s["busy_cpu_s"]
+    spent = s.get("loop_cpu_s") or {}
+    breakdown = {}
+    if spent:  # where the loop's loop_wall x cpus CPU-seconds went (Linux /proc)
+        actors = spent["vehicle_processes"] + spent["coordinator_process"]
+        breakdown = {
+            "compute_sim_learn_eval_distil": busy,
+            "actor_processes_beyond_compute": actors - busy,  # Ray's worker core, (de)serialisation, waits
+            "driver": spent["driver"],
+            "other_processes_ray_daemons": spent["other_processes"],
+            "idle": spent["idle"],
+        }
+        capacity = loop * cpus
+        breakdown = {k: {"cpu_s": round(v, 3), "share": round(v / capacity, 4)} for k, v in breakdown.items()}
     print(json.dumps({
         "benchmark": "fleet_overhead", "fleet_size": args.size, "routes_per_vehicle": args.routes,
         "route_length_s": args.route_length, "cpus": cpus,
@@ -64,6 +77,8 @@ def main() -> None:
         "driver_cpu_s_whole_run": round(driver_cpu, 3),
         "bytes_moved_per_route": int(s["bytes_moved"] / max(1, args.size * args.routes)),
         "target_overhead_share": 0.05,
+        "loop_cpu_breakdown": breakdown,
+        "other_processes_busiest_cpu_s": s.get("loop_cpu_s_other_by_process", {}),
     }))
 
 

@@ -23,6 +23,7 @@ from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet
 from fleet_ray.core import AgentContribution
 from fleet_ray.env.environment import OBS_HIGH, OBS_LOW
 from fleet_ray.sharing import CentralLearner, GroupPolicyLearner, SharingConfig
+from fleet_ray.timing import matmul_peak_gflops
 
 OBS = gym.spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
 ACT = gym.spaces.Tuple((gym.spaces.Box(-18e3, 18e3, (1,), np.float32), gym.spaces.Discrete(3)))
@@ -73,6 +74,7 @@ def main() -> None:
     p.add_argument("--impala-repeats", type=int, default=2)
     a = p.parse_args()
     torch.set_num_threads(a.threads)
+    peak_before = matmul_peak_gflops(device=a.device)
     pools = {n: contributions(n, a.states, a.hidden) for n in a.agents}
     group_update(pools[a.agents[0]], a, a.minibatch)  # warm-up (allocator, kernels)
     runs: dict[int, list[dict[str, float]]] = {n: [] for n in a.agents}
@@ -91,7 +93,6 @@ def main() -> None:
     t_lo, t_hi = per_n[str(n_lo)]["t_total_s"], per_n[str(n_hi)]["t_total_s"]
     out = {"benchmark": "group_update", "device": a.device, "torch_threads": a.threads,
            "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
-           "note": "CPU shared with other engineers' jobs during the run: medians over round-robin repeats",
            "states_per_agent": a.states, "iterations": a.iterations, "hidden": a.hidden, "num_action_samples": a.samples,
            "minibatch_size": a.minibatch, "repeats": a.repeats, "per_agents": per_n,
            f"ratio_t{n_hi}_over_t{n_lo}": round(t_hi / t_lo, 3),
@@ -128,6 +129,9 @@ def main() -> None:
                                         "t_total_s": round(t_imp, 3), "t_total_s_all": [round(t, 3) for t in times]}
         if "10" in per_n:
             out["ratio_group_n10_over_impala"] = round(per_n["10"]["t_total_s"] / t_imp, 3)
+    out["matmul_peak_gflops_before"], out["matmul_peak_gflops_after"] = peak_before, matmul_peak_gflops(device=a.device)
+    out["eval_dtype"], out["regression_dtype"] = SharingConfig.eval_dtype, SharingConfig.regression_dtype
+    out["impala_sample_eval_dtype"] = MPOConfig.sample_eval_dtype
     print(json.dumps(out))
 
 

@@ -1,7 +1,9 @@
 """Wall time of one MPO learner update at the paper's scale (20 x 3072, M = 30, 3 x 256), with and
-without the group-KL term, plus a per-phase profile and the act() latency. Prints one JSON object.
+without the group-KL term, for each sample-pass dtype (round-robin in one process, so drifting load
+hits every variant alike); a per-phase profile, the dominant pass's throughput beside this machine's
+matmul peak measured in the same run, and the act() latency (p50 / p99). Prints one JSON object.
 
-    python benchmarks/learner_update.py                 # paper scale, 2 threads, 3 repeats
+    python benchmarks/learner_update.py                 # paper scale, 2 threads, 3 repeats, fp32 and bf16
     python benchmarks/learner_update.py --num-batches 2 --batch-size 384 --repeats 1   # quick check
 """
 from __future__ import annotations
@@ -18,7 +20,9 @@ import numpy as np
 import torch
 
 from fleet_ray.agents import MPOConfig, MPOLearner
+from fleet_ray.agents.networks import AFTERSTATE_FEATURES
 from fleet_ray.core import GroupPolicy
+from fleet_ray.timing import matmul_peak_gflops
 
 
 def fill(learner: MPOLearner, n: int, episode_len: int, seed: int) -> None:
@@ -32,6 +36,15 @@ def fill(learner: MPOLearner, n: int, episode_len: int, seed: int) -> None:
         "terminated": np.zeros(n, bool), "truncated": ends, "logp": np.full(n, -1.5)})
 
 
+def sample_pass_flop(cfg: MPOConfig, obs_dim: int, n_cont: int, n_disc: int) -> float:
+    """Multiply-add FLOPs of one update's M-sample target-critic pass (the dominant cost): per batch
+    (B / T)(T + 1) states x M samples, each a forward through the critic's linear layers."""
+    widths = [obs_dim + n_cont + n_disc + AFTERSTATE_FEATURES] + list(cfg.hidden_sizes) + [1]
+    per_row = sum(2 * a * b for a, b in zip(widths[:-1], widths[1:]))
+    rows = cfg.batch_size // cfg.retrace_steps * (cfg.retrace_steps + 1) * cfg.num_action_samples
+    return float(per_row * rows * cfg.num_batches)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--batch-size", type=int, default=3072)
@@ -42,59 +55,87 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--transitions", type=int, default=50_000)
     p.add_argument("--device", default="cpu")
-    p.add_argument("--sample-eval-dtype", default="float32", choices=["float32", "bfloat16"])
+    p.add_argument("--sample-eval-dtypes", nargs="+", default=["float32", "bfloat16"],
+                   choices=["float32", "bfloat16"])
+    p.add_argument("--chunk-rows", type=int, default=MPOConfig.sample_eval_chunk_rows)
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     load_before = os.getloadavg()
+    peak_before = matmul_peak_gflops(device=a.device)
     obs_space = gym.spaces.Box(-np.inf, np.inf, (6,), np.float32)
     act_space = gym.spaces.Tuple((gym.spaces.Box(-1.0, 1.0, (1,), np.float32), gym.spaces.Discrete(3)))
-    cfg = MPOConfig(hidden_sizes=a.hidden, batch_size=a.batch_size, num_batches=a.num_batches,
-                    num_action_samples=a.samples, device=a.device,
-                    sample_eval_dtype=a.sample_eval_dtype)
-    learner = MPOLearner(obs_space, act_space, cfg, seed=0)
-    fill(learner, a.transitions, 200, seed=0)
-    group = GroupPolicy(0, MPOLearner(obs_space, act_space, cfg, seed=1).policy_weights())
-    learner.update(num_batches=1)  # warm-up (allocator, kernels)
-    learner.update(group, num_batches=1)
-    times: dict[str, list[float]] = {"without_group_kl": [], "with_group_kl": []}
-    cpu: dict[str, list[float]] = {"without_group_kl": [], "with_group_kl": []}
-    for _ in range(a.repeats):  # interleaved so drifting machine load hits both alike
-        for key, gp in (("without_group_kl", None), ("with_group_kl", group)):
+    learners, group = {}, None
+    for dt in a.sample_eval_dtypes:
+        cfg = MPOConfig(hidden_sizes=a.hidden, batch_size=a.batch_size, num_batches=a.num_batches,
+                        num_action_samples=a.samples, device=a.device, sample_eval_dtype=dt,
+                        sample_eval_chunk_rows=a.chunk_rows)
+        learners[dt] = MPOLearner(obs_space, act_space, cfg, seed=0)
+        fill(learners[dt], a.transitions, 200, seed=0)
+        if group is None:
+            group = GroupPolicy(0, MPOLearner(obs_space, act_space, cfg, seed=1).policy_weights())
+        learners[dt].update(num_batches=1)  # warm-up (allocator, kernels)
+        learners[dt].update(group, num_batches=1)
+    keys = [(dt, kind) for dt in a.sample_eval_dtypes for kind in ("without_group_kl", "with_group_kl")]
+    times: dict[tuple[str, str], list[float]] = {k: [] for k in keys}
+    cpu: dict[tuple[str, str], list[float]] = {k: [] for k in keys}
+    for _ in range(a.repeats):  # interleaved so drifting machine load hits every variant alike
+        for dt, kind in keys:
             c0 = time.process_time()
-            times[key].append(learner.update(gp)["update_time_s"])
-            cpu[key].append(time.process_time() - c0)
-    med = {k: statistics.median(v) for k, v in times.items()}
-    med_cpu = {k: statistics.median(v) for k, v in cpu.items()}
-    learner.profile = {}
-    learner.update(group)
-    profile = {k: round(v, 4) for k, v in learner.profile.items()}
+            times[(dt, kind)].append(learners[dt].update(group if kind == "with_group_kl" else None)["update_time_s"])
+            cpu[(dt, kind)].append(time.process_time() - c0)
+    variants = {}
+    flop = sample_pass_flop(learners[a.sample_eval_dtypes[0]].cfg, 6, 1, 3)
+    for dt in a.sample_eval_dtypes:
+        learner = learners[dt]
+        learner.profile = {}
+        learner.update(group)
+        profile = {k: round(v, 4) for k, v in learner.profile.items()}
+        med = {kind: statistics.median(times[(dt, kind)]) for kind in ("without_group_kl", "with_group_kl")}
+        med_cpu = {kind: statistics.median(cpu[(dt, kind)]) for kind in ("without_group_kl", "with_group_kl")}
+        gflops = flop / profile["targets"] / 1e9
+        variants[dt] = {
+            "update_s_median": {k: round(v, 3) for k, v in med.items()},
+            "update_s_all": {kind: [round(x, 3) for x in times[(dt, kind)]] for kind in med},
+            "process_cpu_s_median": {k: round(v, 3) for k, v in med_cpu.items()},
+            "group_kl_overhead_pct": round(100.0 * (med["with_group_kl"] / med["without_group_kl"] - 1.0), 2),
+            "group_kl_overhead_pct_cpu": round(100.0 * (med_cpu["with_group_kl"] / med_cpu["without_group_kl"] - 1.0), 2),
+            "profile_one_update_with_group_kl_s": profile,
+            "sample_pass_gflop": round(flop / 1e9, 1),
+            "sample_pass_gflops": round(gflops, 1),
+            "sample_pass_share_of_peak": round(gflops / peak_before[dt], 3),
+        }
+    peak_after = matmul_peak_gflops(device=a.device)
     load_after = os.getloadavg()
+    learner = learners[a.sample_eval_dtypes[0]]
     obs = np.zeros(6, np.float32)
     act_ms = {}
     for threads in (1, a.threads):  # vehicles act with 1 torch thread (Ray actors); 2 shows the contention cost
         torch.set_num_threads(threads)
         for _ in range(200):
             learner.act(obs)
-        t0 = time.perf_counter()
-        for _ in range(2000):
+        lat = []
+        for _ in range(5000):
+            t0 = time.perf_counter()
             learner.act(obs)
-        act_ms[f"threads_{threads}"] = round((time.perf_counter() - t0) / 2000 * 1e3, 4)
+            lat.append(time.perf_counter() - t0)
+        q = np.quantile(np.asarray(lat) * 1e3, [0.5, 0.99])
+        act_ms[f"threads_{threads}"] = {"p50": round(float(q[0]), 4), "p99": round(float(q[1]), 4),
+                                        "mean": round(float(np.mean(lat) * 1e3), 4)}
+    ratio = None
+    if {"float32", "bfloat16"} <= set(variants):
+        ratio = round(variants["bfloat16"]["update_s_median"]["with_group_kl"]
+                      / variants["float32"]["update_s_median"]["with_group_kl"], 3)
     print(json.dumps({
-        "benchmark": "learner_update", "device": a.device, "sample_eval_dtype": a.sample_eval_dtype, "torch_threads": a.threads,
+        "benchmark": "learner_update", "device": a.device, "torch_threads": a.threads,
         "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
         "batch_size": a.batch_size, "num_batches": a.num_batches, "num_action_samples": a.samples,
-        "hidden": a.hidden, "repeats": a.repeats,
-        "update_s_median": {k: round(v, 3) for k, v in med.items()},
-        "update_s_all": {k: [round(x, 3) for x in v] for k, v in times.items()},
-        "process_cpu_s_median": {k: round(v, 3) for k, v in med_cpu.items()},
-        "group_kl_overhead_pct_cpu": round(100.0 * (med_cpu["with_group_kl"] / med_cpu["without_group_kl"] - 1.0), 2),
-        "group_kl_overhead_pct": round(100.0 * (med["with_group_kl"] / med["without_group_kl"] - 1.0), 2),
+        "hidden": a.hidden, "repeats": a.repeats, "sample_eval_chunk_rows": a.chunk_rows,
+        "matmul_peak_gflops_before": peak_before, "matmul_peak_gflops_after": peak_after,
+        "variants": variants, "ratio_bf16_over_fp32_with_group_kl": ratio,
         "paper_s": {"without_group_kl": 7.35, "with_group_kl": 8.03, "device": "NVIDIA RTX A1000"},
-        "profile_one_update_with_group_kl_s": profile,
         "act_ms": act_ms,
         "loadavg_1_5_15_before": [round(x, 2) for x in load_before],
         "loadavg_1_5_15_after_updates": [round(x, 2) for x in load_after],
-        "note": "CPU shared with other engineers' jobs while measured; figures are upper bounds",
     }))
 
 

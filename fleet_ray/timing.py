@@ -18,3 +18,23 @@ def lap(times: dict[str, float], key: str, since: float, device: torch.device) -
     now = device_now(device)
     times[key] = times.get(key, 0.0) + now - since
     return now
+
+
+def matmul_peak_gflops(dtypes: tuple[str, ...] = ("float32", "bfloat16"), n: int = 4096, repeats: int = 5,
+                       device: str = "cpu") -> dict[str, float]:
+    """This machine's matrix-multiply throughput now (GFLOP/s per dtype; median of `repeats` n x n
+    products at the current torch thread count): the yardstick every compute benchmark prints beside
+    its own throughput, measured in the same run, since absolute speeds move between machines."""
+    dev, out = torch.device(device), {}
+    for name in dtypes:
+        a = torch.randn(n, n, device=dev).to(getattr(torch, name))
+        b = torch.randn(n, n, device=dev).to(getattr(torch, name))
+        for _ in range(2):
+            a @ b
+        times = []
+        for _ in range(repeats):
+            t0 = device_now(dev)
+            a @ b
+            times.append(device_now(dev) - t0)
+        out[name] = round(2 * n ** 3 / sorted(times)[repeats // 2] / 1e9, 1)
+    return out

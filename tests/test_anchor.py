@@ -32,7 +32,8 @@ ENV = EnvConfig(shift_reversal_inhibit_s=0.0)
 class DownshiftLovingCritic(nn.Module):
     """Q(s, a) = 5 if the gear action is a downshift else 0 (no parameters: it never learns)."""
 
-    def forward(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc_onehot: torch.Tensor) -> torch.Tensor:
+    def forward(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc_onehot: torch.Tensor,
+                hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
         return 5.0 * a_disc_onehot[..., 0]
 
 

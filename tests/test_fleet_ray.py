@@ -32,6 +32,12 @@ def test_ray_runner_each_scheme(algo, tmp_path, bc_cache, ray_runtime):
     m = pd.read_parquet(tmp_path / "metrics.parquet")
     assert sorted(zip(m.vehicle, m.route_idx)) == [(0, 0), (0, 1), (1, 0), (1, 1)]
     assert summary["rows"] == 4 and summary["actor_restarts"] == 0
+    spent = summary["loop_cpu_s"]  # where the loop's CPU went, from /proc
+    assert set(spent) == {"vehicle_processes", "coordinator_process", "driver", "idle", "other_processes"}
+    assert spent["vehicle_processes"] > 0 and spent["idle"] >= 0 and spent["driver"] >= 0
+    assert (spent["coordinator_process"] > 0) == scheme(algo).has_coordinator
+    # the vehicle processes ran at least the compute their vehicles measured themselves
+    assert spent["vehicle_processes"] + spent["coordinator_process"] >= 0.9 * summary["busy_cpu_s"]
     tags = tb_tags(tmp_path / "tb")
     assert {"fleet/reward_per_step_mean", "vehicle_1/mpg", "vehicle_0/policy_lag"} <= tags
     t = pd.read_parquet(tmp_path / "timings.parquet")
@@ -72,3 +78,26 @@ def test_unset_cpu_shares_fit_the_local_runtime_and_set_ones_are_kept(bc_cache):
     assert cpu_shares(cfg, have_cpus=2.0) == (0.1, 0.1)
     cfg.fleet.size = 40
     assert cpu_shares(cfg, have_cpus=2.0)[0] == 0.05
+
+
+def test_cpu_spent_splits_the_machine_between_process_groups():
+    """cpu_spent on hand-made snapshots; cpu_snapshot sees this process's own CPU time grow."""
+    import os
+    import time
+
+    from fleet_ray.fleet.ray_runner import busiest_other_processes, cpu_snapshot, cpu_spent
+
+    start = {"machine_busy": 100.0, "idle": 50.0, "vehicle_processes": 10.0, "driver": 1.0}
+    end = {"machine_busy": 130.0, "idle": 60.0, "vehicle_processes": 30.0, "driver": 2.0}
+    assert cpu_spent(start, end) == {"idle": 10.0, "vehicle_processes": 20.0, "driver": 1.0, "other_processes": 9.0}
+    assert cpu_spent(None, end) == {}
+    assert busiest_other_processes({"process:raylet": 1.0}, {"process:raylet": 3.0, "process:gcs_server": 0.5,
+                                                             "process:idle_one": 0.0}) == {"raylet": 2.0, "gcs_server": 0.5}
+    a = cpu_snapshot({"driver": [os.getpid()], "gone": [2 ** 22 + 12345]})
+    if a is None:
+        pytest.skip("no /proc")
+    t0 = time.process_time()
+    while time.process_time() - t0 < 0.3:
+        pass
+    b = cpu_snapshot({"driver": [os.getpid()], "gone": [2 ** 22 + 12345]})
+    assert b["driver"] - a["driver"] >= 0.2 and b["gone"] == 0.0

@@ -64,8 +64,11 @@ def group_outputs(learner: GroupPolicyLearner, states: np.ndarray):
     return mean.mean().item(), std.mean().item(), torch.softmax(logits, -1).mean(0)
 
 
-@pytest.mark.parametrize("mode", ["uniform", "policy"])
-def test_batched_agents_equal_the_per_agent_loop(mode):
+@pytest.mark.parametrize("mode,dtype", [("uniform", None), ("policy", None), ("uniform", torch.bfloat16)])
+def test_batched_agents_equal_the_per_agent_loop(mode, dtype):
+    """The batched pass equals a per-agent loop over ordinary modules in float32; with the critics'
+    hidden layers in bf16 (sharing.eval_dtype) Q and V stay within bf16's error of it."""
+    tol = 1e-5 if dtype is None else 2e-2
     hidden, n, b, m = [32, 32], 3, 17, 5
     rng = np.random.default_rng(0)
     cs = [random_contribution(i, hidden, b, rng) for i in range(n)]
@@ -73,7 +76,7 @@ def test_batched_agents_equal_the_per_agent_loop(mode):
     states = torch.as_tensor(np.stack([c.states for c in cs]))
     got = evaluate_agents(pt, ct, stack_state_dicts([c.policy for c in cs], pt, "policy"),
                           stack_state_dicts([c.critic for c in cs], ct, "critic"), states, SPEC, mode, m,
-                          torch.Generator().manual_seed(3), chunk_rows=20)  # several chunks
+                          torch.Generator().manual_seed(3), chunk_rows=20, hidden_dtype=dtype)  # several chunks
     # the per-agent Python loop over ordinary modules
     pols, crits = [PolicyNet(OBS, SPEC, hidden) for _ in cs], [CriticNet(OBS, SPEC, hidden) for _ in cs]
     with torch.no_grad():
@@ -89,7 +92,7 @@ def test_batched_agents_equal_the_per_agent_loop(mode):
             v = torch.stack([q(s, a_cont[j, i], one_hot(a_disc[j, i], 3)) for j in range(m)]).mean(0)
             assert torch.allclose(got.mean[i], mean[i], atol=1e-5) and torch.allclose(got.std[i], std[i], atol=1e-5)
             assert torch.allclose(got.logits[i], logits[i], atol=1e-5)
-            assert torch.allclose(got.q_greedy[i], q_g, atol=1e-5) and torch.allclose(got.v[i], v, atol=1e-5)
+            assert torch.allclose(got.q_greedy[i], q_g, atol=tol) and torch.allclose(got.v[i], v, atol=tol)
 
 
 def test_equal_agents_give_that_policy():

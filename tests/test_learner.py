@@ -190,3 +190,76 @@ def test_sample_pass_in_chunks_is_the_same_update():
     assert db["target_mean"] == pytest.approx(da["target_mean"], rel=1e-5, abs=1e-6)
     for (k, va), vb in zip(a.critic.state_dict().items(), b.critic.state_dict().values()):
         torch.testing.assert_close(va, vb, rtol=1e-4, atol=1e-6, msg=k)
+
+
+def critic_with_afterstate(seed: int = 0):
+    from fleet_ray.agents.networks import CriticNet, set_afterstate_features
+    from fleet_ray.agents.networks import ActionSpec
+    torch.manual_seed(seed)
+    net = CriticNet(OBS, ActionSpec.from_space(SPACES["hybrid"]), [32, 32, 32])
+    set_afterstate_features(net, [[0, 0, 0], [1, -1, 2]], [[0.5, 0.0, -0.5], [0.0, 1.0, 0.0]])
+    return net
+
+
+def test_critic_scores_broadcast_states_as_the_concatenated_input():
+    """Q(s, a) from obs [1, S, d] broadcast against M actions equals the plain W [x, a] + b network on
+    M copies of the states: splitting the first layer at the state/action boundary changes nothing."""
+    from fleet_ray.agents.networks import one_hot
+    net = critic_with_afterstate()
+    g = torch.Generator().manual_seed(1)
+    s = torch.rand((7, 3), generator=g) * 10 - 5
+    a_c = torch.rand((4, 7, 1), generator=g) * 2 - 1
+    a_d = one_hot(torch.randint(0, 3, (4, 7), generator=g), 3)
+    with torch.no_grad():
+        got = net(s[None], a_c, a_d)
+        x = ((s - net.obs_centre) / net.obs_half).expand(4, -1, -1)
+        want = net.q_head(net.torso(torch.cat([x, a_c, a_d, net.afterstate(x, a_d)], -1))).squeeze(-1)
+    assert got.shape == (4, 7)
+    assert torch.allclose(got, want, atol=1e-6)
+
+
+def test_bf16_hidden_layers_keep_float32_q_resolution():
+    """With bf16 hidden layers the Q head still runs in float32: a Q near -20 is not rounded to the
+    bf16 grid there (spacing 0.125), and it stays within bf16's relative error of the float32 Q."""
+    from fleet_ray.agents.networks import one_hot
+    net = critic_with_afterstate()
+    with torch.no_grad():
+        net.q_head.bias.fill_(-20.0)
+    g = torch.Generator().manual_seed(2)
+    s = torch.rand((200, 3), generator=g) * 10 - 5
+    a_c, a_d = torch.rand((200, 1), generator=g) * 2 - 1, one_hot(torch.randint(0, 3, (200,), generator=g), 3)
+    with torch.no_grad():
+        q32, q16 = net(s, a_c, a_d), net(s, a_c, a_d, torch.bfloat16)
+    assert q16.dtype == torch.float32
+    assert (q16 - q32).abs().max() < 0.02
+    assert (q16 != q16.bfloat16().float()).float().mean() > 0.9  # not on the bf16 grid
+    assert q32.std() > 0.05  # the comparison is not between constants
+
+
+def test_policy_bf16_hidden_layers_train_the_float32_weights():
+    from fleet_ray.agents.networks import ActionSpec, PolicyNet
+    torch.manual_seed(0)
+    net = PolicyNet(OBS, ActionSpec.from_space(SPACES["hybrid"]), [32, 32])
+    s = torch.rand((50, 3)) * 10 - 5
+    mean32, std32, logits32 = net(s)
+    mean16, std16, logits16 = net(s, torch.bfloat16)
+    assert all(t.dtype == torch.float32 for t in (mean16, std16, logits16))
+    assert torch.allclose(mean16, mean32, atol=0.02) and torch.allclose(logits16, logits32, atol=0.05)
+    (mean16.sum() + std16.sum() + logits16.sum()).backward()
+    for name, p in net.named_parameters():
+        assert p.dtype == torch.float32 and p.grad is not None and p.grad.dtype == torch.float32, name
+    assert net.torso[3].weight.grad.abs().sum() > 0  # the bf16 layer got a gradient
+
+
+def test_auto_sample_dtype_follows_the_hardware(monkeypatch):
+    from fleet_ray.agents import learner as learner_module
+    cpu = torch.device("cpu")
+    assert learner_module.sample_pass_dtype("float32", cpu) is None
+    assert learner_module.sample_pass_dtype("bfloat16", cpu) is torch.bfloat16
+    monkeypatch.setattr(learner_module, "native_bf16", lambda device: True)
+    assert learner_module.sample_pass_dtype("auto", cpu) is torch.bfloat16
+    monkeypatch.setattr(learner_module, "native_bf16", lambda device: False)
+    assert learner_module.sample_pass_dtype("auto", cpu) is None
+    assert MPOLearner(OBS, SPACES["hybrid"], small_cfg()).sample_dtype is None
+    with pytest.raises(ConfigError, match="agent.sample_eval_dtype"):
+        small_cfg(sample_eval_dtype="float16")

@@ -20,13 +20,15 @@ def greedy_return(learner: MPOLearner, env_id: str, episodes: int = 5) -> float:
     return total / episodes
 
 
-def train(env_id: str, steps: int, every: int, **kw) -> tuple[float, float]:
+def train(env_id: str, steps: int, every: int, seed: int = 0, **kw) -> tuple[float, float]:
+    """Greedy return before and after `steps` environment steps with an update every `every` steps
+    (also run by benchmarks/dtype_learning.py, over seeds and sample-pass dtypes)."""
     env = gym.make(env_id)
     cfg = MPOConfig(**{**dict(hidden_sizes=[64, 64], batch_size=240, num_batches=50, num_action_samples=16,
                              min_replay_size=500, actor_lr=3e-4, critic_lr=1e-3), **kw})
-    learner = MPOLearner(env.observation_space, env.action_space, cfg, seed=0)
+    learner = MPOLearner(env.observation_space, env.action_space, cfg, seed=seed)
     start = greedy_return(learner, env_id)
-    obs, _ = env.reset(seed=0)
+    obs, _ = env.reset(seed=seed)
     for t in range(1, steps + 1):
         action, logp = learner.act(obs)
         nxt, r, term, trunc, _ = env.step(action)

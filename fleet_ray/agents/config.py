@@ -52,10 +52,12 @@ class MPOConfig:
     min_replay_size: int = 256
     grad_clip_norm: float = 40.0
     device: str = "cpu"
-    # "bfloat16": the M-sample target-critic pass (the dominant cost) runs under autocast (AMX / tensor cores).
-    sample_eval_dtype: str = "float32"
+    # The M-sample target-critic pass (the dominant cost): its hidden layers in "bfloat16" (AMX / tensor
+    # cores; the first layer and the Q head stay float32), "float32", or "auto" = bfloat16 where the hardware
+    # multiplies bf16 natively, else float32 (docs/learner.md, "Speed").
+    sample_eval_dtype: str = "auto"
     # ... and runs in chunks of at most this many (state, action) pairs (peak memory; docs/learner.md).
-    sample_eval_chunk_rows: int = 16384
+    sample_eval_chunk_rows: int = 4096
     torch_threads: int = 1
 
     def __post_init__(self) -> None:
@@ -89,7 +91,7 @@ class MPOConfig:
                 f">= retrace_steps ({self.retrace_steps})")
         require(self.discrete_estep in ("sampled", "exact"), "agent.discrete_estep", self.discrete_estep,
                 "'sampled' or 'exact'")
-        require(self.sample_eval_dtype in ("float32", "bfloat16"), "agent.sample_eval_dtype",
-                self.sample_eval_dtype, "'float32' or 'bfloat16'")
+        require(self.sample_eval_dtype in ("auto", "float32", "bfloat16"), "agent.sample_eval_dtype",
+                self.sample_eval_dtype, "'auto', 'float32' or 'bfloat16'")
         require(self.device == "cpu" or self.device.startswith("cuda"), "agent.device", self.device,
                 "'cpu' or 'cuda[:N]'")

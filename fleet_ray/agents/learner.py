@@ -10,8 +10,10 @@ E-step Q-values of the policy step.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import time
+from pathlib import Path
 from typing import Any, Mapping
 
 import gymnasium as gym
@@ -35,6 +37,32 @@ def resolve_device(name: str) -> torch.device:
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(f"agent.device={name!r}: expected 'cpu' (CUDA is not available on this machine)")
     return torch.device(name)
+
+
+def sample_pass_dtype(name: str, device: torch.device) -> torch.dtype | None:
+    """agent.sample_eval_dtype as the dtype of the sample pass's hidden layers (None = float32).
+
+    "auto" is bfloat16 where the hardware multiplies bf16 natively (a CUDA device that supports it; a
+    CPU with AMX or AVX512-BF16) and float32 elsewhere, where bf16 would be emulated and slower."""
+    if name == "float32" or (name == "auto" and not native_bf16(device)):
+        return None
+    return torch.bfloat16
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether bf16 matrix products run natively (not emulated) on `device`."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return _cpu_has_bf16()
+
+
+@functools.lru_cache(maxsize=1)
+def _cpu_has_bf16() -> bool:
+    try:
+        flags = set(Path("/proc/cpuinfo").read_text().split())
+    except OSError:  # not Linux: no cheap way to tell, keep float32
+        return False
+    return bool(flags & {"amx_bf16", "avx512_bf16"})
 
 
 def policy_log_prob(mean: torch.Tensor, std: torch.Tensor, logits: torch.Tensor, a_cont: torch.Tensor,
@@ -97,6 +125,8 @@ class MPOLearner:
         self.actor = self.policy if self.device.type == "cpu" else copy.deepcopy(self.policy).cpu()
         self.counters = {"updates": 0, "critic_steps": 0, "policy_steps": 0, "skipped_steps": 0}
         self.profile: dict[str, float] | None = None  # set to {} to accumulate phase times (benchmarks)
+        # The dtype of the target critic's hidden layers in the M-sample pass (None: float32).
+        self.sample_dtype = sample_pass_dtype(cfg.sample_eval_dtype, self.device)
 
     # ----------------------------------------------------------------------------------- acting
     def act(self, obs: np.ndarray, greedy: bool = False) -> tuple[Any, float]:
@@ -198,12 +228,12 @@ class MPOLearner:
                 s_disc = torch.zeros((M, states.shape[0]), dtype=torch.long, device=dev)
             # In chunks of samples of at most sample_eval_chunk_rows (state, action) pairs: at paper scale
             # (107,520 pairs) the activations of one pass would be ~110 MB per layer (benchmarks/memory.py).
+            # The states broadcast against the samples (the critic's state part is computed once per state);
+            # the hidden layers run in sample_eval_dtype (docs/learner.md, "Speed").
             per = max(1, cfg.sample_eval_chunk_rows // states.shape[0])
-            with torch.autocast(dev.type, torch.bfloat16, enabled=cfg.sample_eval_dtype == "bfloat16"):
-                q_samples = torch.cat([
-                    self.target_critic(states.expand(min(per, M - j), -1, -1), s_cont[j:j + per],
-                                       one_hot(s_disc[j:j + per], K)).float()
-                    for j in range(0, M, per)])  # [M, N(T+1)]
+            q_samples = torch.cat([
+                self.target_critic(states[None], s_cont[j:j + per], one_hot(s_disc[j:j + per], K), self.sample_dtype)
+                for j in range(0, M, per)])  # [M, N(T+1)]
             v = q_samples.mean(0).reshape(N, T + 1)
             # Retrace inputs at (s_{t+1}, a_{t+1}); where continues[t] = 0 they are unused.
             q_next = self.target_critic(obs[:, 1:], a_cont[:, 1:], one_hot(a_disc[:, 1:], K))
@@ -250,8 +280,9 @@ class MPOLearner:
             # E-step, and actions the sampler rarely draws are still weighed (docs/learner.md).
             with torch.no_grad():
                 n_e = e_states.shape[0]
-                q_k = self.target_critic(e_states.expand(K, -1, -1), tm.clamp(-1, 1).expand(K, -1, -1),
-                                         one_hot(torch.arange(K, device=dev)[:, None].expand(K, n_e), K))  # [K, NT]
+                q_k = self.target_critic(e_states[None], tm.clamp(-1, 1).expand(K, -1, -1),
+                                         one_hot(torch.arange(K, device=dev)[:, None].expand(K, n_e), K),
+                                         self.sample_dtype)  # [K, NT]
             w_d, loss_t, d = mpo.categorical_estep_exact(q_k, tl, temp[1], cfg.xi_discrete, mask)
             d_e = torch.arange(K, device=dev)[:, None].expand(K, n_e)
             loss = loss + loss_t

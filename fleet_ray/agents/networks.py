@@ -141,6 +141,20 @@ def mlp(in_dim: int, hidden: list[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def after_first_layer(torso: nn.Sequential, h: torch.Tensor, hidden_dtype: torch.dtype | None) -> torch.Tensor:
+    """The rest of an `mlp` torso from its first layer's pre-activation h, float32 out.
+
+    The first layer's LayerNorm and tanh run in float32; with hidden_dtype set, every later Linear
+    multiplies in that dtype (bf16: float32 accumulation on AMX / tensor cores, weights cast per call,
+    gradients flow back to the float32 weights), and the output is cast back to float32 for the heads."""
+    for layer in torso[1:]:
+        if isinstance(layer, nn.Linear) and hidden_dtype is not None:
+            h = nn.functional.linear(h.to(hidden_dtype), layer.weight.to(hidden_dtype), layer.bias.to(hidden_dtype))
+        else:
+            h = layer(h)
+    return h.float()
+
+
 class PolicyNet(nn.Module):
     """Gaussian torque head (mean, std) and softmax gear head over a shared torso."""
 
@@ -156,8 +170,10 @@ class PolicyNet(nn.Module):
         self.logit_head = nn.Linear(width, spec.n_disc) if spec.n_disc else None
         self.register_buffer("disc_mask_index", torch.full((spec.n_disc,), -1, dtype=torch.long))
 
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        h = self.torso((obs - self.obs_centre) / self.obs_half)
+    def forward(self, obs: torch.Tensor, hidden_dtype: torch.dtype | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """hidden_dtype: the hidden layers after the first in that dtype, the heads float32 (as CriticNet)."""
+        h = after_first_layer(self.torso, self.torso[0]((obs - self.obs_centre) / self.obs_half), hidden_dtype)
         empty = h[..., :0]
         if self.mean_head is not None:
             mean = torch.tanh(self.mean_head(h))
@@ -213,7 +229,20 @@ class CriticNet(nn.Module):
         per_action = torch.where(idx >= 0, per_action + self.afterstate_offset / half, self.afterstate_offset)
         return (per_action * a_disc_onehot.unsqueeze(-2)).sum(-1)
 
-    def forward(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc_onehot: torch.Tensor) -> torch.Tensor:
+    def forward(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc_onehot: torch.Tensor,
+                hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
+        """Q [...]: obs [..., d] broadcasts against the actions [..., n_cont] / [..., n_disc], so M
+        actions per state are scored from obs [1, S, d] without M copies of the states.
+
+        The first layer is applied as W_x x + W_a a + b (the same product as W [x, a] + b, split
+        at the state/action boundary): its state part is computed once per state, not once per
+        (state, action) pair. hidden_dtype (e.g. torch.bfloat16) runs the hidden layers after the
+        first in that dtype, with float32 accumulation in the matmuls (AMX on a Xeon, tensor
+        cores on a GPU); the first layer, its LayerNorm and the Q head stay float32, so Q keeps
+        float32 resolution (a bf16 Q near -20 would be rounded to multiples of 0.125)."""
         x = (obs - self.obs_centre) / self.obs_half
         after = self.afterstate(x, a_disc_onehot)
-        return self.q_head(self.torso(torch.cat([x, a_cont, a_disc_onehot, after], dim=-1))).squeeze(-1)
+        first, d = self.torso[0], x.shape[-1]
+        h = (nn.functional.linear(x, first.weight[:, :d], first.bias)
+             + nn.functional.linear(torch.cat([a_cont, a_disc_onehot, after], dim=-1), first.weight[:, d:]))
+        return self.q_head(after_first_layer(self.torso, h, hidden_dtype)).squeeze(-1)

@@ -1,9 +1,12 @@
-"""All N agents' policies and critics evaluated in one batched pass (torch.func.vmap).
+"""All N agents' policies and critics evaluated from their stacked weights.
 
-The fleet coordinator receives N state dicts of the same architecture; stacking them along a new
-leading axis and vmapping `functional_call` over it turns N forward passes into one batched
-matrix product per layer, with no Python loop over agents. The obs normalisation buffers are in
-the state dicts, so agents with different buffers are handled like any other parameter.
+The fleet coordinator receives N state dicts of the same architecture, stacked along a new leading
+axis; `functional_call` runs the template network with agent i's slice of them, one agent per call.
+(A `torch.func.vmap` over the agent axis, one batched product per layer, was the first design: in
+bf16 on a CPU its batched products ran 1.7-2.4x slower than one ordinary product per agent, and at
+N <= 20 the loop over agents costs nothing next to the 92,160 critic rows each agent's V needs;
+docs/sharing.md.) The obs normalisation buffers are in the state dicts, so agents with different
+buffers are handled like any other parameter.
 """
 from __future__ import annotations
 
@@ -12,7 +15,7 @@ from typing import Mapping, Sequence
 
 import torch
 from torch import nn
-from torch.func import functional_call, vmap
+from torch.func import functional_call
 
 from fleet_ray.agents.networks import ActionSpec, one_hot
 from fleet_ray.sharing.distill import state_value
@@ -37,17 +40,25 @@ def stack_state_dicts(dicts: Sequence[Mapping[str, torch.Tensor]], template: nn.
     return stacked
 
 
+def agent_weights(stacked: Mapping[str, torch.Tensor], i: int) -> dict[str, torch.Tensor]:
+    """Agent i's slice of the stacked weights (views, no copy)."""
+    return {k: v[i] for k, v in stacked.items()}
+
+
 def agent_policies(template: nn.Module, stacked: Mapping[str, torch.Tensor], states: torch.Tensor
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(mean, std, logits) of every agent at its own states: states [N, B, d] -> [N, B, *]."""
-    return vmap(lambda p, s: functional_call(template, p, (s,)))(dict(stacked), states)
+    outs = [functional_call(template, agent_weights(stacked, i), (states[i],)) for i in range(states.shape[0])]
+    return tuple(torch.stack(parts) for parts in zip(*outs))
 
 
 def agent_q(template: nn.Module, stacked: Mapping[str, torch.Tensor], states: torch.Tensor,
-            a_cont: torch.Tensor, a_disc_onehot: torch.Tensor) -> torch.Tensor:
-    """Q_i(s, a) of every agent i at its own (state, action) rows: [N, R, *] -> [N, R]."""
-    return vmap(lambda p, s, ac, ad: functional_call(template, p, (s, ac, ad)))(dict(stacked), states, a_cont,
-                                                                                 a_disc_onehot)
+            a_cont: torch.Tensor, a_disc_onehot: torch.Tensor, hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
+    """Q_i(s, a) of every agent i at its own (state, action) rows: [N, R, *] -> [N, R]. The states may
+    broadcast against the actions ([N, 1, R, d] against [N, M, R, *] gives [N, M, R]); hidden_dtype is
+    the critic's (CriticNet.forward)."""
+    return torch.stack([functional_call(template, agent_weights(stacked, i), (states[i], a_cont[i], a_disc_onehot[i]),
+                                        {"hidden_dtype": hidden_dtype}) for i in range(a_cont.shape[0])])
 
 
 def greedy_actions(mean: torch.Tensor, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -82,21 +93,24 @@ def sample_value_actions(spec: ActionSpec, mode: str, num_samples: int, mean: to
 
 
 def q_at_samples(template: nn.Module, stacked: Mapping[str, torch.Tensor], states: torch.Tensor,
-                 a_cont: torch.Tensor, a_disc: torch.Tensor, n_disc: int, chunk_rows: int) -> torch.Tensor:
+                 a_cont: torch.Tensor, a_disc: torch.Tensor, n_disc: int, chunk_rows: int,
+                 hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
     """Q_i(s, a_j) for the M sampled actions: states [N, B, d], actions [M, N, B, *] -> [N, B, M].
 
-    The M*B (sample, state) rows of each agent are cut into chunks of about `chunk_rows` rows per
-    call (all N agents in every call): cache-sized activations run about twice as fast on a CPU
-    as one call over everything, and memory stays bounded.
+    Each call scores a few samples of a slice of one agent's states, about `chunk_rows` (sample,
+    state) rows: cache-sized activations run faster on a CPU than one call over everything, and
+    memory stays bounded. The states broadcast against the samples (each agent's critic computes its
+    state part once per state, not once per sample).
     """
     m, n, b = a_disc.shape
-    s = states.unsqueeze(0).expand(m, n, b, states.shape[-1]).transpose(0, 1).reshape(n, m * b, -1)
-    ac = a_cont.transpose(0, 1).reshape(n, m * b, -1)
-    ad = a_disc.transpose(0, 1).reshape(n, m * b)
-    step = max(1, chunk_rows // n)
-    q = torch.cat([agent_q(template, stacked, s[:, r:r + step], ac[:, r:r + step], one_hot(ad[:, r:r + step], n_disc))
-                   for r in range(0, m * b, step)], 1)
-    return q.reshape(n, m, b).transpose(1, 2)
+    ac, ad = a_cont.transpose(0, 1), a_disc.transpose(0, 1)  # [N, M, B, *]
+    step = min(b, chunk_rows)  # states per call
+    per = max(1, chunk_rows // step)  # samples per call
+    q = torch.cat([torch.cat([agent_q(template, stacked, states[:, None, r:r + step], ac[:, j:j + per, r:r + step],
+                                      one_hot(ad[:, j:j + per, r:r + step], n_disc), hidden_dtype)
+                              for r in range(0, b, step)], 2)
+                   for j in range(0, m, per)], 1)  # [N, M, B]
+    return q.transpose(1, 2)
 
 
 @dataclass
@@ -112,16 +126,19 @@ class AgentTargets:
 
 def evaluate_agents(policy_template: nn.Module, critic_template: nn.Module, policies: Mapping[str, torch.Tensor],
                     critics: Mapping[str, torch.Tensor], states: torch.Tensor, spec: ActionSpec, mode: str,
-                    num_samples: int, generator: torch.Generator, chunk_rows: int = 16384) -> AgentTargets:
-    """pi_i(.|s), Q_i(s, a_g) and V_i(s) for every agent at its own states, in batched passes."""
+                    num_samples: int, generator: torch.Generator, chunk_rows: int = 4096,
+                    hidden_dtype: torch.dtype | None = None) -> AgentTargets:
+    """pi_i(.|s), Q_i(s, a_g) and V_i(s) for every agent at its own states, in chunked passes; the
+    M-sample pass of V_i with the critics' hidden layers in hidden_dtype (CriticNet.forward)."""
     with torch.no_grad():
-        step = max(1, chunk_rows // states.shape[0])
+        step = chunk_rows
         outs = [agent_policies(policy_template, policies, states[:, r:r + step]) for r in range(0, states.shape[1], step)]
         mean, std, logits = (torch.cat(parts, 1) for parts in zip(*outs))
         g_cont, g_disc = greedy_actions(mean, logits)
         q_greedy = torch.cat([agent_q(critic_template, critics, states[:, r:r + step], g_cont[:, r:r + step],
-                                      one_hot(g_disc[:, r:r + step], spec.n_disc))
-                              for r in range(0, states.shape[1], step)], 1)
+                                      one_hot(g_disc[:, r:r + step], spec.n_disc), hidden_dtype)
+                              for r in range(0, states.shape[1], step)], 1)  # same dtype as V: Q - V has no dtype bias
         a_cont, a_disc = sample_value_actions(spec, mode, num_samples, mean, std, logits, generator)
-        v = state_value(q_at_samples(critic_template, critics, states, a_cont, a_disc, spec.n_disc, chunk_rows))
+        v = state_value(q_at_samples(critic_template, critics, states, a_cont, a_disc, spec.n_disc, chunk_rows,
+                                     hidden_dtype))
     return AgentTargets(mean, std, logits, q_greedy, v)

@@ -20,7 +20,13 @@ class SharingConfig:
     # Where the M actions of Eq. (value) come from: "uniform" over the action space (the paper's
     # "sampled from the entire action space") or "policy" (a ~ pi_i, i.e. V^pi).
     value_action_sampling: str = "uniform"
-    eval_chunk_rows: int = 16384  # rows per batched agent-network call (all N agents; cache-sized is fastest)
+    eval_chunk_rows: int = 4096  # rows per agent-network call (cache-sized is fastest; docs/sharing.md)
+    # The agents' critics' hidden layers in the V_i / Q_i(s, a_g) pass: "bfloat16", "float32", or "auto"
+    # (bfloat16 where the hardware multiplies bf16 natively; agent.sample_eval_dtype, docs/sharing.md).
+    eval_dtype: str = "auto"
+    # The group network's hidden layers in the regression's forward and backward (same choices; the
+    # weights, Adam and the losses stay float32).
+    regression_dtype: str = "auto"
     device: str = "cpu"
     torch_threads: int = 1
     # algo=subgroup: how many group policies the coordinator distils (vehicles clustered by the states
@@ -39,5 +45,8 @@ class SharingConfig:
         require(self.minibatch_size >= 0, "sharing.minibatch_size", self.minibatch_size, "an integer >= 0")
         require(self.value_action_sampling in ("uniform", "policy"), "sharing.value_action_sampling",
                 self.value_action_sampling, "'uniform' or 'policy'")
+        for name in ("eval_dtype", "regression_dtype"):
+            require(getattr(self, name) in ("auto", "float32", "bfloat16"), f"sharing.{name}", getattr(self, name),
+                    "'auto', 'float32' or 'bfloat16'")
         require(self.device == "cpu" or self.device.startswith("cuda"), "sharing.device", self.device,
                 "'cpu' or 'cuda[:N]'")

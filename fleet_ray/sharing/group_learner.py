@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from fleet_ray.agents.learner import sample_pass_dtype
 from fleet_ray.agents.mpo import categorical_kl, gaussian_kl
 from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet
 from fleet_ray.core import AgentContribution, GroupPolicy, state_dict_nbytes
@@ -93,6 +94,8 @@ class GroupPolicyLearner:
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.group_lr)
         self.generator = torch.Generator(device=self.device).manual_seed(int(seed))
         self._version = 0
+        self.eval_dtype = sample_pass_dtype(cfg.eval_dtype, self.device)
+        self.regression_dtype = sample_pass_dtype(cfg.regression_dtype, self.device)
 
     @property
     def version(self) -> int:
@@ -119,7 +122,7 @@ class GroupPolicyLearner:
 
         targets = evaluate_agents(self._policy_template, self._critic_template, policies, critics, states, self.spec,
                                   self.cfg.value_action_sampling, self.cfg.num_action_samples, self.generator,
-                                  self.cfg.eval_chunk_rows)
+                                  self.cfg.eval_chunk_rows, self.eval_dtype)
         tick = lap(times, "t_agent_targets_s", tick, self.device)
         zeta = (advantage_weights(targets.q_greedy, targets.v, self.cfg.beta, mask) if self.cfg.advantage_weighting
                 else mask.to(targets.q_greedy.dtype))  # the zeta = 1 ablation
@@ -155,7 +158,8 @@ class GroupPolicyLearner:
         """Eq. (regression) on the whole pool, or its estimate on a per-agent stratified minibatch."""
         states, mean, std, probs, zeta = pool.rows(idx)
         n, k = zeta.shape
-        mu_g, sigma_g, logits_g = (t.reshape(n, k, -1) for t in self.net(states.reshape(n * k, -1)))
+        mu_g, sigma_g, logits_g = (t.reshape(n, k, -1) for t in self.net(states.reshape(n * k, -1),
+                                                                         self.regression_dtype))
         ce_d = categorical_cross_entropy(probs, logits_g)  # Eq. (reg_disc)
         ce_c = gaussian_cross_entropy(mean, std, mu_g, sigma_g)  # Eq. (reg_cont)
         return group_regression_loss(zeta, ce_d, ce_c)
