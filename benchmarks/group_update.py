@@ -115,7 +115,8 @@ def main() -> None:
         out["minibatch_vs_whole_batch"] = {"agents": a.compare_agents, **fit}
     if a.impala_batches:
         mcfg = MPOConfig(hidden_sizes=a.hidden, batch_size=a.impala_batch_size, num_batches=a.impala_batches,
-                         num_action_samples=a.samples, device=a.device, min_replay_size=a.impala_batch_size)
+                         num_action_samples=a.samples, device=a.device, min_replay_size=a.impala_batch_size,
+                         sample_eval_dtype="auto")  # as the fleet runs it (conf/agent/mpo.yaml)
         central = CentralLearner(OBS, ACT, mcfg, seed=0)
         fill(central, max(20 * a.impala_batch_size, 4 * a.impala_batch_size))
         central.learner.update(num_batches=1)  # warm-up
@@ -131,7 +132,7 @@ def main() -> None:
             out["ratio_group_n10_over_impala"] = round(per_n["10"]["t_total_s"] / t_imp, 3)
     out["matmul_peak_gflops_before"], out["matmul_peak_gflops_after"] = peak_before, matmul_peak_gflops(device=a.device)
     out["eval_dtype"], out["regression_dtype"] = SharingConfig.eval_dtype, SharingConfig.regression_dtype
-    out["impala_sample_eval_dtype"] = MPOConfig.sample_eval_dtype
+    out["impala_sample_eval_dtype"] = "auto"
     print(json.dumps(out))
 
 

@@ -149,3 +149,13 @@ def test_bad_override_exits_nonzero_naming_it_and_writes_no_outputs(tmp_path, ov
     assert set(left) <= {".hydra", "train.log"}  # only Hydra's own files
     if (run_dir / "train.log").exists():
         assert (run_dir / "train.log").stat().st_size == 0
+
+
+def test_the_fleet_runs_the_sample_pass_at_auto_and_the_library_stays_float32():
+    """conf/agent/mpo.yaml picks bf16 where the hardware has it; MPOConfig's own default stays float32
+    (docs/learner.md, "Speed": bf16 ended lower on Pendulum-v1 in 3 of 3 seeds)."""
+    from fleet_ray.agents import MPOConfig
+
+    assert _compose().agent.sample_eval_dtype == "auto"
+    assert _compose("preset=paper").agent.sample_eval_dtype == "auto"
+    assert MPOConfig().sample_eval_dtype == "float32"

@@ -85,19 +85,23 @@ def test_cpu_spent_splits_the_machine_between_process_groups():
     import os
     import time
 
-    from fleet_ray.fleet.ray_runner import busiest_other_processes, cpu_snapshot, cpu_spent
+    from fleet_ray.fleet.ray_runner import cpu_snapshot, cpu_spent
 
-    start = {"machine_busy": 100.0, "idle": 50.0, "vehicle_processes": 10.0, "driver": 1.0}
-    end = {"machine_busy": 130.0, "idle": 60.0, "vehicle_processes": 30.0, "driver": 2.0}
-    assert cpu_spent(start, end) == {"idle": 10.0, "vehicle_processes": 20.0, "driver": 1.0, "other_processes": 9.0}
-    assert cpu_spent(None, end) == {}
-    assert busiest_other_processes({"process:raylet": 1.0}, {"process:raylet": 3.0, "process:gcs_server": 0.5,
-                                                             "process:idle_one": 0.0}) == {"raylet": 2.0, "gcs_server": 0.5}
-    a = cpu_snapshot({"driver": [os.getpid()], "gone": [2 ** 22 + 12345]})
+    start = {"machine_busy": 100.0, "idle": 50.0,
+             "procs": {1: ("python", 10.0), 2: ("python", 5.0), 3: ("raylet", 1.0), 4: ("driver", 1.0), 9: ("gone", 3.0)}}
+    end = {"machine_busy": 130.0, "idle": 60.0,
+           "procs": {1: ("python", 20.0), 3: ("raylet", 3.0), 4: ("driver", 2.0), 5: ("gcs_server", 0.5),
+                     6: ("python", 4.0)}}  # 2 died (its actor came back as 6), 9 is gone
+    spent, busiest = cpu_spent(start, end, {"vehicle_processes": [1, 2], "driver": [4]})
+    assert spent == {"vehicle_processes": 10.0, "driver": 1.0, "idle": 10.0, "other_processes": 19.0}
+    assert busiest == {"python": 4.0, "raylet": 2.0, "gcs_server": 0.5}
+    assert cpu_spent(None, end, {}) == ({}, {})
+    a = cpu_snapshot()
     if a is None:
         pytest.skip("no /proc")
     t0 = time.process_time()
     while time.process_time() - t0 < 0.3:
         pass
-    b = cpu_snapshot({"driver": [os.getpid()], "gone": [2 ** 22 + 12345]})
-    assert b["driver"] - a["driver"] >= 0.2 and b["gone"] == 0.0
+    b = cpu_snapshot()
+    spent, _ = cpu_spent(a, b, {"me": [os.getpid()]})
+    assert spent["me"] >= 0.2 and spent["idle"] >= 0

@@ -258,8 +258,9 @@ def test_auto_sample_dtype_follows_the_hardware(monkeypatch):
     assert learner_module.sample_pass_dtype("bfloat16", cpu) is torch.bfloat16
     monkeypatch.setattr(learner_module, "native_bf16", lambda device: True)
     assert learner_module.sample_pass_dtype("auto", cpu) is torch.bfloat16
+    assert MPOLearner(OBS, SPACES["hybrid"], small_cfg(sample_eval_dtype="auto")).sample_dtype is torch.bfloat16
     monkeypatch.setattr(learner_module, "native_bf16", lambda device: False)
     assert learner_module.sample_pass_dtype("auto", cpu) is None
-    assert MPOLearner(OBS, SPACES["hybrid"], small_cfg()).sample_dtype is None
+    assert MPOLearner(OBS, SPACES["hybrid"], small_cfg()).sample_dtype is None  # the library default: float32
     with pytest.raises(ConfigError, match="agent.sample_eval_dtype"):
         small_cfg(sample_eval_dtype="float16")

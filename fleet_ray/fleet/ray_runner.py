@@ -201,61 +201,48 @@ class CoordinatorWorker:
         return diag
 
 
-def cpu_snapshot(pids: dict[str, list[int]]) -> dict[str, float] | None:
-    """CPU seconds so far of each group of processes and of the whole machine (Linux /proc; None
-    elsewhere): where a local fleet's CPU goes (benchmarks/fleet_overhead.py). A process that is gone
-    counts 0 from then on (a restarted actor's new process lands in other_processes)."""
+def cpu_snapshot() -> dict[str, Any] | None:
+    """The machine's busy and idle CPU seconds so far and every process's (name, CPU seconds), from
+    Linux /proc (None elsewhere): two of them tell where a local fleet's CPU went (cpu_spent)."""
     try:
-        fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+        fields = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
     except OSError:
         return None
     tick = os.sysconf("SC_CLK_TCK")
-    jiffies = [int(x) for x in fields]
-    snap = {"machine_busy": (sum(jiffies[:8]) - jiffies[3] - jiffies[4]) / tick, "idle": (jiffies[3] + jiffies[4]) / tick}
-    for group, members in pids.items():
-        total = 0.0
-        for pid in members:
-            try:
-                stat = Path(f"/proc/{pid}/stat").read_text()
-            except OSError:
-                continue
-            after_name = stat.rsplit(")", 1)[1].split()  # fields from the state on; utime, stime are 12, 13
-            total += (int(after_name[11]) + int(after_name[12])) / tick
-        snap[group] = total
-    grouped = {pid for members in pids.values() for pid in members}
-    for proc in Path("/proc").glob("[0-9]*"):  # every other process, by name (Ray's raylet, gcs_server, ...)
+    procs = {}
+    for proc in Path("/proc").glob("[0-9]*"):
         try:
             stat = proc.joinpath("stat").read_text()
-        except OSError:
-            continue
-        if int(proc.name) in grouped:
+        except OSError:  # gone meanwhile
             continue
         name, rest = stat.split("(", 1)[1].rsplit(")", 1)
-        fields = rest.split()
-        key = f"process:{name}"
-        snap[key] = snap.get(key, 0.0) + (int(fields[11]) + int(fields[12])) / tick
-    return snap
+        after_name = rest.split()  # fields from the state on: utime and stime are the 12th and 13th
+        procs[int(proc.name)] = (name, (int(after_name[11]) + int(after_name[12])) / tick)
+    return {"machine_busy": (sum(fields[:8]) - fields[3] - fields[4]) / tick,
+            "idle": (fields[3] + fields[4]) / tick, "procs": procs}
 
 
-def cpu_spent(start: dict[str, float] | None, end: dict[str, float] | None) -> dict[str, float]:
-    """CPU seconds per group between two cpu_snapshot()s; other_processes = the machine's busy time
-    not in any group (Ray's own daemons, and anything else running)."""
+def cpu_spent(start: dict[str, Any] | None, end: dict[str, Any] | None, groups: dict[str, list[int]],
+              top: int = 5) -> tuple[dict[str, float], dict[str, float]]:
+    """CPU seconds between two cpu_snapshot()s: per group of pids, other_processes (the machine's
+    busy time in no group: Ray's daemons, the kernel, anything else running) and idle; and the `top`
+    other processes by name. A process counts only while it lives in both snapshots, so a restarted
+    actor's new process, or one gone in between, lands in other_processes."""
     if start is None or end is None:
-        return {}
-    spent = {k: end[k] - start[k] for k in start if not k.startswith("process:")}
-    groups = sum(v for k, v in spent.items() if k not in ("machine_busy", "idle"))
-    spent["other_processes"] = spent.pop("machine_busy") - groups
-    return spent
-
-
-def busiest_other_processes(start: dict[str, float] | None, end: dict[str, float] | None,
-                            top: int = 5) -> dict[str, float]:
-    """The `top` process names outside the groups by CPU seconds between two snapshots (processes
-    that started in between count from 0)."""
-    if start is None or end is None:
-        return {}
-    spent = {k[len("process:"):]: v - start.get(k, 0.0) for k, v in end.items() if k.startswith("process:")}
-    return dict(sorted(((k, round(v, 3)) for k, v in spent.items() if v > 0), key=lambda kv: -kv[1])[:top])
+        return {}, {}
+    def delta(pid: int) -> float:
+        return end["procs"][pid][1] - start["procs"].get(pid, (None, end["procs"][pid][1]))[1]
+    spent = {g: sum(delta(p) for p in members if p in end["procs"] and p in start["procs"])
+             for g, members in groups.items()}
+    spent["idle"] = end["idle"] - start["idle"]
+    spent["other_processes"] = end["machine_busy"] - start["machine_busy"] - sum(spent[g] for g in groups)
+    grouped = {p for members in groups.values() for p in members}
+    by_name: dict[str, float] = {}
+    for pid, (name, cpu) in end["procs"].items():
+        if pid not in grouped:
+            by_name[name] = by_name.get(name, 0.0) + cpu - start["procs"].get(pid, (name, 0.0))[1]
+    busiest = sorted(((k, round(v, 3)) for k, v in by_name.items() if v > 0), key=lambda kv: -kv[1])[:top]
+    return spent, dict(busiest)
 
 
 def _await_restart(actor: Any, timeout_s: float = 300.0, probe: str = "routes_done") -> int:
@@ -365,7 +352,7 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
         pids = {"vehicle_processes": ray.get([a.pid.remote() for a in actors.values()]),
                 "coordinator_process": [ray.get(coordinator.pid.remote())] if coordinator is not None else [],
                 "driver": [os.getpid()]}
-        cpu_start = cpu_snapshot(pids) if rc.mode == "local" else None
+        cpu_start = cpu_snapshot() if rc.mode == "local" else None
         t_loop = time.perf_counter()
         # fleet.join / fleet.leave: vehicle i drives routes_of(i). A vehicle that joins at route s starts
         # once every vehicle driving (joined, not yet gone) has finished s routes, as in the serial runner.
@@ -441,9 +428,7 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
         out = {"actor_restarts": restarts, "coordinator_restarts": coordinator_restarts, "dropped_messages": dropped,
                "max_recovery_s": max(recovery_s, default=0.0), "startup_s": t_loop - t0, "loop_s": loop_s}
         if cpu_start is not None:
-            cpu_end = cpu_snapshot(pids)
-            out["loop_cpu_s"] = cpu_spent(cpu_start, cpu_end)
-            out["loop_cpu_s_other_by_process"] = busiest_other_processes(cpu_start, cpu_end)
+            out["loop_cpu_s"], out["loop_cpu_s_other_by_process"] = cpu_spent(cpu_start, cpu_snapshot(), pids)
         return out
     finally:
         if started:
