@@ -84,7 +84,8 @@ def main() -> None:
             times[(dt, kind)].append(learners[dt].update(group if kind == "with_group_kl" else None)["update_time_s"])
             cpu[(dt, kind)].append(time.process_time() - c0)
     variants = {}
-    flop = sample_pass_flop(learners[a.sample_eval_dtypes[0]].cfg, 6, 1, 3)
+    first = learners[a.sample_eval_dtypes[0]]
+    flop = sample_pass_flop(first.cfg, first.obs_dim, first.spec.n_cont, first.spec.n_disc)
     for dt in a.sample_eval_dtypes:
         learner = learners[dt]
         learner.profile = {}

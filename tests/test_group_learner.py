@@ -239,3 +239,9 @@ def test_minibatch_fit_is_no_worse_than_the_whole_batch():
     assert mini["minibatch_size"] == (b // n) * n and whole["minibatch_size"] == n * b
     assert mini["final_loss"] <= whole["final_loss"] * 1.001
     assert mini["kl_group_agent_mean"] <= whole["kl_group_agent_mean"] * 1.05
+
+
+@pytest.mark.parametrize("name", ["eval_dtype", "regression_dtype"])
+def test_bad_dtype_settings_are_refused_by_name(name):
+    with pytest.raises(ConfigError, match=rf"sharing\.{name}.*'auto', 'float32' or 'bfloat16'"):
+        SharingConfig(**{name: "float16"})

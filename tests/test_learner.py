@@ -252,15 +252,15 @@ def test_policy_bf16_hidden_layers_train_the_float32_weights():
 
 
 def test_auto_sample_dtype_follows_the_hardware(monkeypatch):
-    from fleet_ray.agents import learner as learner_module
+    from fleet_ray.agents import networks
     cpu = torch.device("cpu")
-    assert learner_module.sample_pass_dtype("float32", cpu) is None
-    assert learner_module.sample_pass_dtype("bfloat16", cpu) is torch.bfloat16
-    monkeypatch.setattr(learner_module, "native_bf16", lambda device: True)
-    assert learner_module.sample_pass_dtype("auto", cpu) is torch.bfloat16
+    assert networks.resolve_hidden_dtype("float32", cpu) is None
+    assert networks.resolve_hidden_dtype("bfloat16", cpu) is torch.bfloat16
+    monkeypatch.setattr(networks, "native_bf16", lambda device: True)
+    assert networks.resolve_hidden_dtype("auto", cpu) is torch.bfloat16
     assert MPOLearner(OBS, SPACES["hybrid"], small_cfg(sample_eval_dtype="auto")).sample_dtype is torch.bfloat16
-    monkeypatch.setattr(learner_module, "native_bf16", lambda device: False)
-    assert learner_module.sample_pass_dtype("auto", cpu) is None
+    monkeypatch.setattr(networks, "native_bf16", lambda device: False)
+    assert networks.resolve_hidden_dtype("auto", cpu) is None
     assert MPOLearner(OBS, SPACES["hybrid"], small_cfg()).sample_dtype is None  # the library default: float32
     with pytest.raises(ConfigError, match="agent.sample_eval_dtype"):
         small_cfg(sample_eval_dtype="float16")

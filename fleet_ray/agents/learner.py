@@ -10,10 +10,8 @@ E-step Q-values of the policy step.
 from __future__ import annotations
 
 import copy
-import functools
 import math
 import time
-from pathlib import Path
 from typing import Any, Mapping
 
 import gymnasium as gym
@@ -24,7 +22,8 @@ from torch.nn import functional as F
 
 from fleet_ray.agents import mpo
 from fleet_ray.agents.config import MPOConfig
-from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet, one_hot, set_obs_normalisation
+from fleet_ray.agents.networks import (ActionSpec, CriticNet, PolicyNet, one_hot, resolve_hidden_dtype,
+                                       set_obs_normalisation)
 from fleet_ray.agents.replay import ReplayBuffer, rng_state_in, rng_state_out
 from fleet_ray.agents.retrace import retrace_targets
 from fleet_ray.core import GroupPolicy
@@ -37,32 +36,6 @@ def resolve_device(name: str) -> torch.device:
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(f"agent.device={name!r}: expected 'cpu' (CUDA is not available on this machine)")
     return torch.device(name)
-
-
-def sample_pass_dtype(name: str, device: torch.device) -> torch.dtype | None:
-    """agent.sample_eval_dtype as the dtype of the sample pass's hidden layers (None = float32).
-
-    "auto" is bfloat16 where the hardware multiplies bf16 natively (a CUDA device that supports it; a
-    CPU with AMX or AVX512-BF16) and float32 elsewhere, where bf16 would be emulated and slower."""
-    if name == "float32" or (name == "auto" and not native_bf16(device)):
-        return None
-    return torch.bfloat16
-
-
-def native_bf16(device: torch.device) -> bool:
-    """Whether bf16 matrix products run natively (not emulated) on `device`."""
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
-    return _cpu_has_bf16()
-
-
-@functools.lru_cache(maxsize=1)
-def _cpu_has_bf16() -> bool:
-    try:
-        flags = set(Path("/proc/cpuinfo").read_text().split())
-    except OSError:  # not Linux: no cheap way to tell, keep float32
-        return False
-    return bool(flags & {"amx_bf16", "avx512_bf16"})
 
 
 def policy_log_prob(mean: torch.Tensor, std: torch.Tensor, logits: torch.Tensor, a_cont: torch.Tensor,
@@ -126,7 +99,7 @@ class MPOLearner:
         self.counters = {"updates": 0, "critic_steps": 0, "policy_steps": 0, "skipped_steps": 0}
         self.profile: dict[str, float] | None = None  # set to {} to accumulate phase times (benchmarks)
         # The dtype of the target critic's hidden layers in the M-sample pass (None: float32).
-        self.sample_dtype = sample_pass_dtype(cfg.sample_eval_dtype, self.device)
+        self.sample_dtype = resolve_hidden_dtype(cfg.sample_eval_dtype, self.device)
 
     # ----------------------------------------------------------------------------------- acting
     def act(self, obs: np.ndarray, greedy: bool = False) -> tuple[Any, float]:

@@ -13,7 +13,9 @@ Both are plain `nn.Module`s of parameters only, so `torch.func.stack_module_stat
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -139,6 +141,33 @@ def mlp(in_dim: int, hidden: list[int]) -> nn.Sequential:
         layers += [nn.LayerNorm(width), nn.Tanh()] if i == 0 else [nn.ELU()]
         in_dim = width
     return nn.Sequential(*layers)
+
+
+def resolve_hidden_dtype(name: str, device: torch.device) -> torch.dtype | None:
+    """A dtype setting (agent.sample_eval_dtype, sharing.eval_dtype, sharing.regression_dtype) as the
+    hidden_dtype of PolicyNet / CriticNet.forward (None = float32).
+
+    "auto" is bfloat16 where the hardware multiplies bf16 natively (a CUDA device that supports it; a
+    CPU with AMX or AVX512-BF16) and float32 elsewhere, where bf16 would be emulated and slower."""
+    if name == "float32" or (name == "auto" and not native_bf16(device)):
+        return None
+    return torch.bfloat16
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether bf16 matrix products run natively (not emulated) on `device`."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return _cpu_has_bf16()
+
+
+@functools.lru_cache(maxsize=1)
+def _cpu_has_bf16() -> bool:
+    try:
+        flags = set(Path("/proc/cpuinfo").read_text().split())
+    except OSError:  # not Linux: no cheap way to tell, keep float32
+        return False
+    return bool(flags & {"amx_bf16", "avx512_bf16"})
 
 
 def after_first_layer(torso: nn.Sequential, h: torch.Tensor, hidden_dtype: torch.dtype | None) -> torch.Tensor:

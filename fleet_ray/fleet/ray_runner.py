@@ -230,17 +230,16 @@ def cpu_spent(start: dict[str, Any] | None, end: dict[str, Any] | None, groups: 
     actor's new process, or one gone in between, lands in other_processes."""
     if start is None or end is None:
         return {}, {}
-    def delta(pid: int) -> float:
-        return end["procs"][pid][1] - start["procs"].get(pid, (None, end["procs"][pid][1]))[1]
-    spent = {g: sum(delta(p) for p in members if p in end["procs"] and p in start["procs"])
+    before, after = start["procs"], end["procs"]
+    spent = {g: sum(after[p][1] - before[p][1] for p in members if p in before and p in after)
              for g, members in groups.items()}
     spent["idle"] = end["idle"] - start["idle"]
     spent["other_processes"] = end["machine_busy"] - start["machine_busy"] - sum(spent[g] for g in groups)
     grouped = {p for members in groups.values() for p in members}
     by_name: dict[str, float] = {}
-    for pid, (name, cpu) in end["procs"].items():
+    for pid, (name, cpu) in after.items():
         if pid not in grouped:
-            by_name[name] = by_name.get(name, 0.0) + cpu - start["procs"].get(pid, (name, 0.0))[1]
+            by_name[name] = by_name.get(name, 0.0) + cpu - before.get(pid, (name, 0.0))[1]
     busiest = sorted(((k, round(v, 3)) for k, v in by_name.items() if v > 0), key=lambda kv: -kv[1])[:top]
     return spent, dict(busiest)
 
@@ -349,10 +348,12 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
                                       coordinator_name)
                   for i in range(cfg.fleet.size)}
         ray.get([a.routes_done.remote() for a in actors.values()])  # every actor constructed
-        pids = {"vehicle_processes": ray.get([a.pid.remote() for a in actors.values()]),
-                "coordinator_process": [ray.get(coordinator.pid.remote())] if coordinator is not None else [],
-                "driver": [os.getpid()]}
-        cpu_start = cpu_snapshot() if rc.mode == "local" else None
+        cpu_start = None
+        if rc.mode == "local":  # where the loop's CPU goes, by process (/proc is this machine's)
+            pids = {"vehicle_processes": ray.get([a.pid.remote() for a in actors.values()]),
+                    "coordinator_process": [ray.get(coordinator.pid.remote())] if coordinator is not None else [],
+                    "driver": [os.getpid()]}
+            cpu_start = cpu_snapshot()
         t_loop = time.perf_counter()
         # fleet.join / fleet.leave: vehicle i drives routes_of(i). A vehicle that joins at route s starts
         # once every vehicle driving (joined, not yet gone) has finished s routes, as in the serial runner.

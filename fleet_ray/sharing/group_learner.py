@@ -15,9 +15,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from fleet_ray.agents.learner import sample_pass_dtype
 from fleet_ray.agents.mpo import categorical_kl, gaussian_kl
-from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet
+from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet, resolve_hidden_dtype
 from fleet_ray.core import AgentContribution, GroupPolicy, state_dict_nbytes
 from fleet_ray.sharing.batched import AgentTargets, evaluate_agents, stack_state_dicts
 from fleet_ray.sharing.config import SharingConfig
@@ -94,8 +93,8 @@ class GroupPolicyLearner:
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.group_lr)
         self.generator = torch.Generator(device=self.device).manual_seed(int(seed))
         self._version = 0
-        self.eval_dtype = sample_pass_dtype(cfg.eval_dtype, self.device)
-        self.regression_dtype = sample_pass_dtype(cfg.regression_dtype, self.device)
+        self.eval_dtype = resolve_hidden_dtype(cfg.eval_dtype, self.device)
+        self.regression_dtype = resolve_hidden_dtype(cfg.regression_dtype, self.device)
 
     @property
     def version(self) -> int:
