@@ -41,7 +41,10 @@ from fleet_ray.train import CONF_DIR, to_run_config
 METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
 # Learner diagnostics averaged per route (the anchor's KLs and multipliers show whether it binds).
 LEARNER_DIAG = ("loss_group", "kl_group_d", "kl_group_c", "temperature_d", "kl_estep_d", "q_mean",
-                "kl_anchor_c", "kl_anchor_d", "alpha_anchor_c", "alpha_anchor_d", "kl_discrete")
+                "kl_anchor_c", "kl_anchor_d", "alpha_anchor_c", "alpha_anchor_d", "kl_discrete", "policy_std",
+                "kl_mean", "kl_std", "temperature_c", "critic_loss")
+# Group-update diagnostics averaged per route (how much of the pool the advantage weights keep; the fit).
+GROUP_DIAG = ("zeta_ess_fraction", "kl_group_agent_mean", "advantage_std")
 # Every run's "routes" list starts with route -1: the fleet before any learning (the clone).
 HOLDOUT_SEED = 90_001  # synthesis seed of the hold-out route; the training sets use synth_seed (0) onwards
 
@@ -97,11 +100,15 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
                 if coordinator:
                     coordinator.submit(out)
             if coordinator:
-                coordinator.update()
+                g = coordinator.update()
+                for k in GROUP_DIAG:
+                    if g and k in g:
+                        diag.setdefault(k, []).append(g[k])
             running = [v for v, o in zip(running, outs) if not o.route_done]
         evals = [v.finish_route(latest(), coordinator.latest_version() if coordinator else -1) for v in vehicles]
         row = {"route": r, "wall_s": round(time.perf_counter() - t0, 2),
                "vehicles": [{m: float(e[m]) for m in METRICS}
+                            | {f"stoch_{m}": float(e[f"stoch_{m}"]) for m in METRICS}
                             | {k: float(e[k]) for k in PROBE_METRICS if np.isfinite(e.get(k, np.nan))} for e in evals],
                "learner": {k: float(np.mean(x)) for k, x in diag.items()}}
         if group_eval is not None:
@@ -115,7 +122,8 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
             f"shifts/km {row['shifts_per_km']['mean']:.2f} (max {row['shifts_per_km']['max']:.2f})  "
             f"anchor KL c/d {row['learner'].get('kl_anchor_c', 0):.4f}/{row['learner'].get('kl_anchor_d', 0):.3f} "
             f"alpha {row['learner'].get('alpha_anchor_c', 0):.2f}/{row['learner'].get('alpha_anchor_d', 0):.2f}  "
-            + (f"group {row['group']['reward_per_step']:.4f}  " if "group" in row else "") + f"{row['wall_s']}s")
+            + (f"group {row['group']['reward_per_step']:.4f}  " if "group" in row else "")
+            + f"stochastic {np.mean([e['stoch_reward_per_step'] for e in evals]):.4f}  {row['wall_s']}s")
     return rows
 
 

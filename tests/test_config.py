@@ -159,3 +159,15 @@ def test_the_fleet_runs_the_sample_pass_at_auto_and_the_library_stays_float32():
     assert _compose().agent.sample_eval_dtype == "auto"
     assert _compose("preset=paper").agent.sample_eval_dtype == "auto"
     assert MPOConfig().sample_eval_dtype == "float32"
+
+
+def test_the_fleet_takes_the_group_value_from_the_agent_policy_and_the_library_stays_uniform():
+    """conf/sharing/distill.yaml sets V_i(s) of Eq. (value) from the agents' own policies: with uniform
+    actions the advantage weights kept 0.02-0.8 % of the pooled states (docs/sharing.md, "Advantage
+    weights"); SharingConfig's own default stays the paper's uniform sampling."""
+    from fleet_ray.sharing import SharingConfig
+
+    assert _compose().sharing.value_action_sampling == "policy"
+    assert _compose("preset=paper").sharing.value_action_sampling == "policy"
+    assert _compose("algo=modified_impala").sharing.value_action_sampling == "policy"
+    assert SharingConfig().value_action_sampling == "uniform"

@@ -131,6 +131,10 @@ def test_group_moves_towards_the_agent_with_the_better_advantage(scale):
     if scale == 2.0:  # zeta ratio ~ e^4.6: close to the good agent (at 1e6 the weight sits on few states)
         assert mean > 0.5 and probs[2] > 0.5 > probs[0]
         assert diag["kl_group_agent_1"] < 0.1 < diag["kl_group_agent_0"]
+        # Kish's effective sample size: the good agent's 128 of the 256 states carry ~99 % of the weight
+        assert 0.35 < diag["zeta_ess_fraction"] < 0.65
+    else:  # advantages of ~1e6 / beta: all the weight on a handful of the 256 states
+        assert diag["zeta_ess_fraction"] < 0.05
 
 
 def test_without_advantage_weighting_the_group_is_the_plain_average():
@@ -150,6 +154,7 @@ def test_without_advantage_weighting_the_group_is_the_plain_average():
                                                                      advantage_weighting=False), seed=0)
         _, diag = learner.update(cs)
         assert diag["zeta_mean_0"] == pytest.approx(1.0) and diag["zeta_mean_1"] == pytest.approx(1.0)
+        assert diag["zeta_ess_fraction"] == pytest.approx(1.0)  # every state counts alike
         results.append(group_outputs(learner, states[0]))
     (m1, _, p1), (m2, _, p2) = results
     assert m1 == pytest.approx(m2, abs=1e-6) and torch.allclose(p1, p2, atol=1e-6)

@@ -273,6 +273,8 @@ class MPOLearner:
                                                  cfg.epsilon_discrete, mask)
         loss = loss + loss_c + loss_d
         diag.update(d_c, **d_d)
+        if self.spec.n_cont:  # the torque exploration the vehicle drives with (its drift shows in the anchor KL)
+            diag["policy_std"] = mpo.masked_mean(std.detach().mean(-1), mask)
         if group is not None:
             with torch.no_grad():
                 g_mean, g_std, g_logits = group(e_states)

@@ -195,10 +195,15 @@ class GroupPolicyLearner:
         kl_agent = (kl.double() * mask).sum(1) / sizes
         zeta_agent = (pool.zeta.double() * mask).sum(1) / sizes
         adv = log_advantage_weights(targets.q_greedy, targets.v, self.cfg.beta)[mask] * self.cfg.beta
+        # Kish's effective sample size of the weights over the pool, as a fraction of its states: 1 = every
+        # state counts alike (zeta = 1), near 0 = the regression fits a handful of states.
+        z = pool.zeta.double()[mask]
+        ess_fraction = float(z.sum() ** 2 / (z.pow(2).sum() * z.numel()).clamp_min(1e-300))
         out: dict[str, Any] = {"final_loss": final_loss, "final_loss_per_agent": final_loss / n,
                                "kl_group_agent_mean": float(kl_agent.mean()), "kl_group_agent_max": float(kl_agent.max()),
                                "zeta_agent_min": float(zeta_agent.min()), "zeta_agent_max": float(zeta_agent.max()),
-                               "advantage_mean": float(adv.mean()), "advantage_std": float(adv.std(correction=0))}
+                               "advantage_mean": float(adv.mean()), "advantage_std": float(adv.std(correction=0)),
+                               "zeta_ess_fraction": ess_fraction}
         for i, c in enumerate(contributions):
             out[f"kl_group_agent_{c.vehicle_id}"] = float(kl_agent[i])
             out[f"zeta_mean_{c.vehicle_id}"] = float(zeta_agent[i])
