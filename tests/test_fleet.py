@@ -76,6 +76,8 @@ def test_serial_runner_each_scheme(algo, tmp_path, bc_cache):
         g = t[t.kind == "group_update"]
         assert len(g) == 4 and (g.n_agents == 2).all() and (g.bytes_received > 0).all()
         assert "vehicle_0/learner/kl_group_c" in tags
+        if algo == "shared":  # the advantage weights' effective sample size, a share of the pooled states
+            assert g.zeta_ess_fraction.between(0.0, 1.0 + 1e-9).all()
         # successive group versions reach the vehicles
         assert m[m.vehicle == 0].sort_values("route_idx").group_version.tolist() == [1, 3]
     if sch.sends_experience:  # impala, modified_impala

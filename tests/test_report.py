@@ -13,7 +13,7 @@ import pytest
 from fleet_ray.report.__main__ import main as report_main
 from fleet_ray.report.load import REQUIRED_METRIC_COLUMNS, find_run_dirs, load_runs
 from fleet_ray.report.stats import (COMPONENTS, bootstrap_ci, claim_verdict, component_shares, learning_curve,
-                                    permutation_test, reward_vs_fleet_size)
+                                    permutation_test, reward_vs_fleet_size, sharing_activity)
 from fleet_ray.report.summary import write_report
 
 NAN = float("nan")
@@ -135,6 +135,27 @@ def test_claim_verdicts_over_three_seeds():
     assert claim_verdict([5.0, 6.0, 7.0], [1.0, 2.0, 3.0], "greater") == ("holds", pytest.approx(0.05))
     assert claim_verdict([1.0, 2.0, 3.0], [5.0, 6.0, 7.0], "greater")[0] == "does not hold"
     assert claim_verdict([1.0, 5.0, 3.0], [2.0, 4.0, 3.5], "greater")[0] == "inconclusive"
+
+
+def test_sharing_activity_on_hand_made_updates():
+    """Four learner updates, one with a group loss (share 1/4, loss 0.02 / 4 over mean |policy loss| 2),
+    and two group updates whose advantage weights kept 10 % and 30 % of the pool (median 0.2)."""
+    run = dict(run_id="r", scenario="s2_suburban", scheme="shared", fleet_size=2, seed=0)
+    rows = [dict(run, kind="learner_update", loss_group=lg, policy_loss=pl, kl_group_c=kc, kl_group_d=kd,
+                 zeta_ess_fraction=NAN)
+            for lg, pl, kc, kd in ((0.0, -1.0, 0.01, 0.02), (0.02, -3.0, 0.07, 0.04), (0.0, 2.0, 0.03, 0.0),
+                                   (0.0, -2.0, 0.02, 0.01))]
+    rows += [dict(run, kind="group_update", loss_group=NAN, policy_loss=NAN, kl_group_c=NAN, kl_group_d=NAN,
+                  zeta_ess_fraction=e) for e in (0.1, 0.3)]
+    a = sharing_activity(pd.DataFrame(rows))
+    assert len(a) == 1
+    row = a.iloc[0]
+    assert row["updates"] == 4 and row["share_active"] == pytest.approx(0.25)
+    assert row["loss_group_mean"] == pytest.approx(0.005) and row["loss_group_over_policy_loss"] == pytest.approx(0.0025)
+    assert row["kl_group_c_median"] == pytest.approx(0.025) and row["kl_group_d_median"] == pytest.approx(0.015)
+    assert row["zeta_ess_median"] == pytest.approx(0.2)
+    older = pd.DataFrame(rows).drop(columns="zeta_ess_fraction")  # runs from before the column: NaN, not an error
+    assert np.isnan(sharing_activity(older).iloc[0]["zeta_ess_median"])
 
 
 def test_stats_component_shares_sum_to_100():

@@ -38,6 +38,9 @@ TIMING_COLUMNS: dict[str, pa.DataType] = {
     # learner updates: the MPO policy loss and the group term of Eq. (agent) (mean over the update's
     # batches; NaN for other kinds, and loss_group NaN without a group policy)
     "policy_loss": pa.float64(), "loss_group": pa.float64(), "kl_group_c": pa.float64(), "kl_group_d": pa.float64(),
+    # group updates: the advantage weights' effective sample size as a fraction of the pooled states
+    # (docs/sharing.md, "Advantage weights: measured"); NaN for other kinds
+    "zeta_ess_fraction": pa.float64(),
 }
 FLEET_METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
 

@@ -157,20 +157,27 @@ def update_times(timings: pd.DataFrame) -> pd.DataFrame:
 def sharing_activity(timings: pd.DataFrame) -> pd.DataFrame:
     """How strongly the group term of Eq. (agent) acted, per run of a scheme with a group policy:
     the share of learner updates with a non-zero group loss (the KL outside its free band ε_g), the
-    mean group loss, its ratio to the mean |MPO policy loss|, and the median group KL per part.
-    Empty when the runs predate the `loss_group` column of timings.parquet."""
-    cols = ["scenario", "scheme", "fleet_size", "seed", "updates", "share_active", "loss_group_mean",
-            "loss_group_over_policy_loss", "kl_group_c_median", "kl_group_d_median"]
+    mean group loss, its ratio to the mean |MPO policy loss|, the median group KL per part, and the
+    median effective sample size of the group updates' advantage weights (NaN for runs that predate
+    that column). Empty when the runs predate the `loss_group` column of timings.parquet."""
+    keys = ["scenario", "scheme", "fleet_size", "seed"]
+    cols = keys + ["updates", "share_active", "loss_group_mean", "loss_group_over_policy_loss",
+                   "kl_group_c_median", "kl_group_d_median", "zeta_ess_median"]
     if "loss_group" not in timings.columns:
         return pd.DataFrame(columns=cols)
     t = timings[(timings["kind"] == "learner_update") & timings["loss_group"].notna()]
+    ess: dict[tuple, float] = {}
+    if "zeta_ess_fraction" in timings.columns:
+        grp = timings[(timings["kind"] == "group_update") & timings["zeta_ess_fraction"].notna()]
+        ess = {k: float(g["zeta_ess_fraction"].median()) for k, g in grp.groupby(keys)}
     rows = []
-    for key, g in t.groupby(["scenario", "scheme", "fleet_size", "seed"]):
+    for key, g in t.groupby(keys):
         lg, pl = g["loss_group"].to_numpy(float), g["policy_loss"].abs().to_numpy(float)
-        rows.append(dict(zip(cols[:4], key), updates=len(g), share_active=float(np.mean(lg > 0)),
+        rows.append(dict(zip(keys, key), updates=len(g), share_active=float(np.mean(lg > 0)),
                          loss_group_mean=float(lg.mean()),
                          loss_group_over_policy_loss=float(lg.mean() / pl.mean()) if pl.mean() > 0 else math.nan,
-                         kl_group_c_median=float(g["kl_group_c"].median()), kl_group_d_median=float(g["kl_group_d"].median())))
+                         kl_group_c_median=float(g["kl_group_c"].median()), kl_group_d_median=float(g["kl_group_d"].median()),
+                         zeta_ess_median=ess.get(key, math.nan)))
     return pd.DataFrame(rows, columns=cols)
 
 

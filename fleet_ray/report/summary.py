@@ -109,7 +109,8 @@ def _summary_markdown(t: RunTables, rvf: pd.DataFrame, times: pd.DataFrame, figs
         lines += ["## Is the group term acting? (learner updates of the vehicles with a group policy)", "",
                   "`share_active`: learner updates whose group loss of Eq. (agent) is non-zero (the group KL "
                   "left its free band ε_g); the group loss next to the MPO policy loss; the median group KL "
-                  "per part.", "", markdown_table(activity, ".3g"), ""]
+                  "per part; `zeta_ess_median`: the median share of the pooled states the group updates' "
+                  "advantage weights kept (Kish's effective sample size; docs/sharing.md).", "", markdown_table(activity, ".3g"), ""]
     lines += ["## Group / central update cost", ""]
     if times.empty:
         lines += ["No group-policy or central-learner updates in these runs.", ""]
