@@ -22,9 +22,8 @@ import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
 
-from fleet_ray.agents.learner import MPOLearner
 from fleet_ray.atomic import write_text_atomic
-from fleet_ray.env import PowertrainEnv, evaluate
+from fleet_ray.env import PowertrainEnv
 from fleet_ray.fleet.coordinator import Coordinator
 from fleet_ray.fleet.run import initial_policy
 from fleet_ray.fleet.vehicle import Vehicle
@@ -32,8 +31,8 @@ from fleet_ray.routes.cycles import load_cycle
 from fleet_ray.routes.scenarios import SUBURBAN
 from fleet_ray.routes.synthesis import synthesize_cycles
 from fleet_ray.train import CONF_DIR, to_run_config
+from learning import HOLDOUT_SEED, group_evaluator  # the hold-out route and the group's greedy evaluation
 
-HOLDOUT_SEED = 90_001  # the hold-out route of benchmarks/learning.py --eval holdout
 DIAG = ("zeta_ess_fraction", "advantage_mean", "advantage_std", "kl_group_agent_mean", "kl_group_agent_max")
 
 
@@ -48,7 +47,7 @@ def run(mode: str, seed: int, vehicles: int, routes: int, log) -> list[dict]:
     fleet = [Vehicle(i, cfg, start, None) for i in range(cfg.fleet.size)]
     env = PowertrainEnv(eval_route, cfg.env, randomize=False)
     coordinator = Coordinator(cfg, start.policy, env.observation_space, env.action_space)
-    actor = MPOLearner(env.observation_space, env.action_space, cfg.agent)
+    group_eval = group_evaluator(coordinator, env, cfg, eval_route)
     rows = []
     for r in range(routes):
         for v in fleet:
@@ -60,8 +59,7 @@ def run(mode: str, seed: int, vehicles: int, routes: int, log) -> list[dict]:
                 coordinator.submit(out)
             diag = coordinator.update()
             if diag:
-                actor.load_policy_weights(coordinator.latest().weights)
-                e = evaluate(lambda o: actor.act(o, greedy=True)[0], eval_route, cfg.env)
+                e = group_eval()
                 row = {"route": r, "version": int(diag["version"]), **{k: float(diag[k]) for k in DIAG},
                        "group_greedy_reward_per_step": float(e["reward_per_step"]),
                        "vehicle_kl_group_c": [float(o.learner.get("kl_group_c", np.nan)) for o in outs],
