@@ -116,6 +116,8 @@ class RunConfig:
     bc_cache_dir: str = ""  # where the cloned OEM policy is cached ("" = ~/.cache/fleet_ray)
     bc_steps: int = 20000  # OEM-controller steps collected for behaviour cloning
     bc_epochs: int = 20
+    # Seed of the starting point (the clone and its warmed-up critic); null = the run seed.
+    bc_seed: Optional[int] = None
 
     def __post_init__(self) -> None:
         require(self.algo in SCHEMES, "algo", self.algo, f"one of {list(SCHEMES)}")
@@ -124,3 +126,4 @@ class RunConfig:
                 "letters, digits and _ . = - only (or empty)")
         require(self.bc_steps >= 1, "bc_steps", self.bc_steps, "an integer >= 1")
         require(self.bc_epochs >= 1, "bc_epochs", self.bc_epochs, "an integer >= 1")
+        require(self.bc_seed is None or self.bc_seed >= 0, "bc_seed", self.bc_seed, "an integer >= 0 (or null: the run seed)")

@@ -96,3 +96,41 @@ def test_the_starting_point_carries_a_warmed_critic_and_the_clone_experience(oem
     # the afterstate block is configured: up/stay/down differ in their inputs even where obs is the same
     assert int((start.critic["afterstate_index"] >= 0).sum()) == 6
     assert start.policy["disc_mask_index"].tolist() == [10, 11, 9]
+
+
+def test_critic_ensemble_distillation_fits_the_members_mean():
+    """distil_critic_ensemble (the warm-up with bc_critic_ensemble > 1) regresses the learner's critic
+    onto the mean of the members at the policy's torques and every operable gear action: afterwards
+    it is much closer to that mean than any member, and its target critic is the same network."""
+    from fleet_ray.agents.bc import distil_critic_ensemble
+    from fleet_ray.agents.networks import one_hot
+    obs_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+    space = gym.spaces.Tuple((gym.spaces.Box(-1.0, 1.0, (1,), np.float32), gym.spaces.Discrete(3)))
+    cfg = MPOConfig(hidden_sizes=[32, 32], num_action_samples=4)
+    learners = [MPOLearner(obs_space, space, cfg, seed=k) for k in range(3)]
+    student = learners[0]
+    members = [copy_of(lr.critic) for lr in learners]
+    states = np.random.default_rng(0).uniform(-1, 1, (256, 4)).astype(np.float32)
+    s = torch.as_tensor(states)
+    with torch.no_grad():
+        a = student.policy(s)[0]
+
+    def q_all(net):
+        with torch.no_grad():
+            return torch.stack([net(s, a, one_hot(torch.full((256,), k), 3)) for k in range(3)], -1)
+
+    mean_q = torch.stack([q_all(m) for m in members]).mean(0)
+    member_err = min(float(((q_all(m) - mean_q) ** 2).mean()) for m in members)
+    out = distil_critic_ensemble(student, members, states, seed=0, steps=600, rows=512, lr=1e-3)
+    assert out["critic_warmup_ensemble"] == 3 and out["critic_warmup_gap_sd"] > 0
+    assert float(((q_all(student.critic) - mean_q) ** 2).mean()) < 0.1 * member_err
+    for p, q in zip(student.critic.parameters(), student.target_critic.parameters()):
+        assert torch.equal(p, q)
+    # identical members have no spread
+    same = distil_critic_ensemble(student, [members[1], members[1]], states, seed=0, steps=1, rows=8)
+    assert same["critic_warmup_gap_sd"] == 0.0
+
+
+def copy_of(net):
+    import copy
+    return copy.deepcopy(net)

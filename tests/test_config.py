@@ -171,3 +171,19 @@ def test_the_fleet_takes_the_group_value_from_the_agent_policy_and_the_library_s
     assert _compose("preset=paper").sharing.value_action_sampling == "policy"
     assert _compose("algo=modified_impala").sharing.value_action_sampling == "policy"
     assert SharingConfig().value_action_sampling == "uniform"
+
+
+def test_the_starting_point_takes_its_own_seed_when_given(monkeypatch):
+    """bc_seed (null = the run seed) chooses the seed of the clone and its warmed-up critic, so fleets of
+    different run seeds can start from one starting point (docs/learner.md, item 9); a negative one
+    is refused naming the key."""
+    import importlib
+
+    run_mod = importlib.import_module("fleet_ray.fleet.run")  # the package's `run` is the function
+    seen = []
+    monkeypatch.setattr(run_mod, "clone_oem_policy", lambda env, agent, seed, **kw: seen.append(seed))
+    run_mod.initial_policy(_compose("seed=4"))
+    run_mod.initial_policy(_compose("seed=4", "bc_seed=0"))
+    assert seen == [4, 0]
+    with pytest.raises(ConfigError, match=r"bc_seed=-1"):
+        _compose("bc_seed=-1")

@@ -167,23 +167,34 @@ def warm_critic(weights: dict[str, torch.Tensor], cfg: MPOConfig, make_env: Call
                 tau_critic: float = 0.05
                 ) -> tuple[dict[str, torch.Tensor], dict[str, Any], dict[str, np.ndarray], dict[str, float]]:
     """Policy evaluation of a starting policy: roll it out as a vehicle would (stochastic, num_steps
-    transitions), then `critic_steps` Retrace critic steps towards its own value, no policy step.
-    `afterstate` (index, offset) configures the critic's afterstate block first; critic_steps = 0
-    returns the untrained critic so configured. Policy evaluation has a fixed target, so its target
-    critic tracks faster (`tau_critic`, 0.05 against the learner's 0.01). Returns (critic weights,
-    the critic optimiser's state, the rollouts in observe_batch format, final losses).
+    transitions), then `critic_steps` Retrace critic
+    steps towards its own value, no policy step. With `cfg.bc_critic_ensemble` = K > 1, K critics
+    (different initialisations and minibatches, the same rollouts) are warmed up and the first is
+    then regressed onto their mean (`distil_critic_ensemble`). `afterstate` (index, offset)
+    configures the critics' afterstate block first; critic_steps = 0 returns the untrained critic so
+    configured. Policy evaluation has a fixed target, so its target critic tracks faster
+    (`tau_critic`, 0.05 against the learner's 0.01). Returns (critic weights, the critic optimiser's
+    state, the rollouts in observe_batch format, final losses and the ensemble's figures).
 
     Why (docs/learner.md, "Critic warm-up"): a fresh critic needs ~1/(tau_c (1 - gamma^T)) ~ 1,700
-    steps before its values mean anything, and a policy that follows it earlier follows noise."""
+    steps before its values mean anything, and a policy that follows it earlier follows noise. Why
+    the ensemble (docs/learner.md, item 9): one warmed-up critic's gear-action gaps are mostly its
+    own optimisation noise, and every vehicle of a fleet starts from that one critic."""
     from fleet_ray.agents.learner import MPOLearner, cpu_copy
 
     probe = make_env(0)
-    learner = MPOLearner(probe.observation_space, probe.action_space,
-                         dataclasses.replace(cfg, tau_critic=tau_critic, min_replay_size=cfg.retrace_steps), seed=seed)
-    learner.load_policy_weights(weights)
-    if afterstate is not None:
-        for net in (learner.critic, learner.target_critic):
-            set_afterstate_features(net, *afterstate)
+    warm_cfg = dataclasses.replace(cfg, tau_critic=tau_critic, min_replay_size=cfg.retrace_steps)
+
+    def member(k: int) -> "MPOLearner":
+        learner = MPOLearner(probe.observation_space, probe.action_space, warm_cfg,
+                             seed=seed if k == 0 else seed * 1_000 + k)
+        learner.load_policy_weights(weights)
+        if afterstate is not None:
+            for net in (learner.critic, learner.target_critic):
+                set_afterstate_features(net, *afterstate)
+        return learner
+
+    learner = member(0)
     rng = np.random.default_rng(seed + 7)
     episode = 0
     while learner.num_transitions < num_steps:
@@ -197,12 +208,62 @@ def warm_critic(weights: dict[str, torch.Tensor], cfg: MPOConfig, make_env: Call
             learner.observe(obs, action, reward, nxt, terminated, truncated, logp)
             obs, done = nxt, terminated or truncated
         episode += 1
-    diag: dict[str, float] = {}
-    for start in range(0, critic_steps, 100):
-        diag = learner.update(num_batches=min(100, critic_steps - start), policy_step=False)
     experience, _ = learner.export_transitions(0)
-    return (learner.critic_weights(), cpu_copy(learner.critic_opt.state_dict()), experience,
-            {f"critic_warmup_{k}": float(v) for k, v in diag.items() if k in ("critic_loss", "q_mean", "target_mean")})
+    members = [learner] + [member(k) for k in range(1, cfg.bc_critic_ensemble if critic_steps > 0 else 1)]
+    diag: dict[str, float] = {}
+    for k, m in enumerate(members):
+        if k > 0:
+            m.observe_batch(experience)
+        for start in range(0, critic_steps, 100):
+            d = m.update(num_batches=min(100, critic_steps - start), policy_step=False)
+        if k == 0 and critic_steps > 0:
+            diag = d
+    out = {f"critic_warmup_{k}": float(v) for k, v in diag.items() if k in ("critic_loss", "q_mean", "target_mean")}
+    if len(members) > 1:
+        out.update(distil_critic_ensemble(learner, [m.critic for m in members], experience["obs"], seed))
+    return learner.critic_weights(), cpu_copy(learner.critic_opt.state_dict()), experience, out
+
+
+def distil_critic_ensemble(learner: Any, critics: list[torch.nn.Module], states: np.ndarray, seed: int,
+                           steps: int = 2_000, rows: int = 4_096, lr: float = 3e-4) -> dict[str, float]:
+    """Regress learner.critic (and its target) onto the mean of `critics` at the starting policy's own
+    actions: for every state, `cfg.num_action_samples` torques drawn from the policy, each with
+    every operable gear action. Direct targets for all gear actions at one state fit their gaps
+    directly, which TD learning from the rare shifts in the data does not. Returns the members'
+    spread (sd across members of Q(s, a) minus its gear-mean at s, averaged over the rows: the
+    gear-gap noise the mean removes) and the fit's final error."""
+    pol = learner.policy
+    gen = torch.Generator().manual_seed(seed + 11)
+    s = torch.as_tensor(states, dtype=torch.float32)
+    m = learner.cfg.num_action_samples
+    with torch.no_grad():
+        mean, std, logits = pol(s)
+        a = (mean[None] + std[None] * torch.randn((m, *mean.shape), generator=gen)).clamp(-1.0, 1.0)  # [M, S, 1]
+        n_disc = logits.shape[-1]
+        ok = logits > 0.5 * MASKED_LOGIT  # [S, K]
+        obs = s[None].expand(m, -1, -1)
+        q = torch.stack([torch.stack([c(obs, a, F.one_hot(torch.full(obs.shape[:2], k), n_disc).float())
+                                      for k in range(n_disc)], -1) for c in critics])  # [E, M, S, K]
+        centred = q - (q * ok).sum(-1, keepdim=True) / ok.sum(-1, keepdim=True)
+        spread = centred.std(0)  # [M, S, K]
+        target = q.mean(0)
+    okm = ok[None].expand(m, -1, -1)
+    m_idx, s_idx, k_idx = torch.nonzero(okm, as_tuple=True)
+    y = target[m_idx, s_idx, k_idx]
+    net = learner.critic
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    err = float("nan")
+    for _ in range(steps):
+        pick = torch.randint(len(y), (rows,), generator=gen)
+        pred = net(s[s_idx[pick]], a[m_idx[pick], s_idx[pick]], F.one_hot(k_idx[pick], n_disc).float())
+        loss = F.mse_loss(pred, y[pick])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        err = float(loss.detach())
+    learner.target_critic.load_state_dict(net.state_dict())
+    return {"critic_warmup_ensemble": float(len(critics)), "critic_warmup_gap_sd": float(spread[okm].mean()),
+            "critic_warmup_distil_mse": err}
 
 
 def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | Path | None, *,

@@ -48,6 +48,9 @@ class MPOConfig:
     # Critic warm-up: critic-only (policy-evaluation) steps on the clone's own rollouts before any
     # vehicle starts learning; cached with the clone (docs/learner.md, "Critic warm-up"). 0 = off.
     bc_critic_steps: int = 3000
+    # Critic warm-up: K critics warmed up on the same rollouts, the first regressed onto their mean
+    # (one critic's gear-action gaps are mostly its optimisation noise; docs/learner.md, item 9). 1 = one.
+    bc_critic_ensemble: int = 1
     replay_capacity: int = 300_000
     min_replay_size: int = 256
     grad_clip_norm: float = 40.0
@@ -85,6 +88,7 @@ class MPOConfig:
             require(getattr(self, name) >= 0, f"agent.{name}", getattr(self, name), "a KL bound >= 0 (0 = off)")
         require_positive("agent.init_alpha_anchor", self.init_alpha_anchor)
         require(self.bc_critic_steps >= 0, "agent.bc_critic_steps", self.bc_critic_steps, "an integer >= 0")
+        require(self.bc_critic_ensemble >= 1, "agent.bc_critic_ensemble", self.bc_critic_ensemble, "an integer >= 1")
         require_range("agent.bc_label_smoothing", self.bc_label_smoothing, 0.0, 1.0)
         require(self.min_replay_size >= self.retrace_steps, "agent.min_replay_size", self.min_replay_size,
                 f">= retrace_steps ({self.retrace_steps})")

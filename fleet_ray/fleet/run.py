@@ -56,7 +56,8 @@ def initial_policy(cfg: RunConfig) -> StartingPoint:
     """The identical sub-optimal starting policy: the shipped controller, cloned (paper Sec. 4.2),
     with a critic warmed up on it and its experience."""
     cache = cfg.bc_cache_dir or os.path.join(os.path.expanduser("~"), ".cache", "fleet_ray")
-    return clone_oem_policy(cfg.env, cfg.agent, seed=cfg.seed, cache_dir=cache, num_steps=cfg.bc_steps,
+    seed = cfg.seed if cfg.bc_seed is None else cfg.bc_seed
+    return clone_oem_policy(cfg.env, cfg.agent, seed=seed, cache_dir=cache, num_steps=cfg.bc_steps,
                             epochs=cfg.bc_epochs)
 
 
