@@ -187,3 +187,16 @@ def test_the_starting_point_takes_its_own_seed_when_given(monkeypatch):
     assert seen == [4, 0]
     with pytest.raises(ConfigError, match=r"bc_seed=-1"):
         _compose("bc_seed=-1")
+
+
+def test_the_quick_and_paper_presets_start_from_an_ensemble_critic_on_60000_steps():
+    """Round 9 (docs/learner.md, item 9): on the hold-out route 3 critics on 60,000 clone transitions
+    closed 82 / 38 / 64 % of the headroom against 85 / 18 / 42 % for one critic on 20,000. The library
+    default and the smoke preset keep one critic."""
+    from fleet_ray.agents import MPOConfig
+
+    for preset in ("quick", "paper"):
+        cfg = _compose(f"preset={preset}")
+        assert (cfg.agent.bc_critic_ensemble, cfg.bc_steps) == (3, 60000), preset
+    assert _compose("preset=smoke").agent.bc_critic_ensemble == 1
+    assert MPOConfig().bc_critic_ensemble == 1

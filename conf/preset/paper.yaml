@@ -26,6 +26,7 @@ agent:
   replay_capacity: 300000
   min_replay_size: 3072
   bc_critic_steps: 1000  # critic warm-up (cached with the clone): 1,000 x 3,072 samples
+  bc_critic_ensemble: 3  # 3 warmed-up critics, distilled to their mean (docs/learner.md, item 9)
 sharing:
   beta: 0.8
   regression_iterations: 300
@@ -37,3 +38,4 @@ fleet:
   size: 5
   num_routes: 100
   update_interval_s: 2500.0
+bc_steps: 60000  # clone data and warm-up rollouts: about 18 episodes, not 6 (docs/learner.md, item 9)

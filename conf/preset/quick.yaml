@@ -13,11 +13,16 @@ agent:
   num_action_samples: 10
   replay_capacity: 300000
   min_replay_size: 512
+  # The starting critic: 3 critics warmed up on 60,000 clone transitions (about 18 episodes), the first
+  # distilled to their mean. With one critic on 20,000 the seeds' starting gear gaps disagreed in sign
+  # and decided each fleet's result (docs/learner.md, item 9).
+  bc_critic_ensemble: 3
 sharing:
   regression_iterations: 100
   states_per_agent: 1024
   num_action_samples: 10
   minibatch_size: 1024
+bc_steps: 60000
 fleet:
   size: 5
   num_routes: 20
