@@ -134,3 +134,25 @@ def test_critic_ensemble_distillation_fits_the_members_mean():
 def copy_of(net):
     import copy
     return copy.deepcopy(net)
+
+
+def test_critic_ensemble_distillation_does_not_depend_on_its_chunk_size():
+    """The targets are computed in chunks of states (bounded memory at the paper scale); the torque
+    samples are drawn at once, so the chunk size changes nothing but rounding."""
+    import copy
+
+    from fleet_ray.agents.bc import distil_critic_ensemble
+    obs_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+    space = gym.spaces.Tuple((gym.spaces.Box(-1.0, 1.0, (1,), np.float32), gym.spaces.Discrete(3)))
+    cfg = MPOConfig(hidden_sizes=[16], num_action_samples=3)
+    members = [MPOLearner(obs_space, space, cfg, seed=k).critic for k in range(2)]
+    states = np.random.default_rng(1).uniform(-1, 1, (100, 4)).astype(np.float32)
+    outs, nets = [], []
+    for chunk in (100, 7):
+        student = MPOLearner(obs_space, space, cfg, seed=5)
+        outs.append(distil_critic_ensemble(student, copy.deepcopy(members), states, seed=0, steps=20, rows=64,
+                                           chunk_states=chunk))
+        nets.append(student.critic.state_dict())
+    assert outs[0]["critic_warmup_gap_sd"] == pytest.approx(outs[1]["critic_warmup_gap_sd"], rel=1e-5)
+    for k in nets[0]:
+        torch.testing.assert_close(nets[0][k], nets[1][k], rtol=1e-4, atol=1e-5)

@@ -167,8 +167,7 @@ def warm_critic(weights: dict[str, torch.Tensor], cfg: MPOConfig, make_env: Call
                 tau_critic: float = 0.05
                 ) -> tuple[dict[str, torch.Tensor], dict[str, Any], dict[str, np.ndarray], dict[str, float]]:
     """Policy evaluation of a starting policy: roll it out as a vehicle would (stochastic, num_steps
-    transitions), then `critic_steps` Retrace critic
-    steps towards its own value, no policy step. With `cfg.bc_critic_ensemble` = K > 1, K critics
+    transitions), then `critic_steps` Retrace critic steps towards its own value, no policy step. With `cfg.bc_critic_ensemble` = K > 1, K critics
     (different initialisations and minibatches, the same rollouts) are warmed up and the first is
     then regressed onto their mean (`distil_critic_ensemble`). `afterstate` (index, offset)
     configures the critics' afterstate block first; critic_steps = 0 returns the untrained critic so
@@ -178,8 +177,9 @@ def warm_critic(weights: dict[str, torch.Tensor], cfg: MPOConfig, make_env: Call
 
     Why (docs/learner.md, "Critic warm-up"): a fresh critic needs ~1/(tau_c (1 - gamma^T)) ~ 1,700
     steps before its values mean anything, and a policy that follows it earlier follows noise. Why
-    the ensemble (docs/learner.md, item 9): one warmed-up critic's gear-action gaps are mostly its
-    own optimisation noise, and every vehicle of a fleet starts from that one critic."""
+    the ensemble (docs/learner.md, item 9): one warmed-up critic's gear-action gaps are dominated by
+    the noise of its initialisation and of its few episodes, and every vehicle of a fleet starts
+    from that one critic."""
     from fleet_ray.agents.learner import MPOLearner, cpu_copy
 
     probe = make_env(0)
@@ -225,28 +225,36 @@ def warm_critic(weights: dict[str, torch.Tensor], cfg: MPOConfig, make_env: Call
 
 
 def distil_critic_ensemble(learner: Any, critics: list[torch.nn.Module], states: np.ndarray, seed: int,
-                           steps: int = 2_000, rows: int = 4_096, lr: float = 3e-4) -> dict[str, float]:
+                           steps: int = 2_000, rows: int = 4_096, lr: float = 3e-4, chunk_states: int = 4_096
+                           ) -> dict[str, float]:
     """Regress learner.critic (and its target) onto the mean of `critics` at the starting policy's own
     actions: for every state, `cfg.num_action_samples` torques drawn from the policy, each with
     every operable gear action. Direct targets for all gear actions at one state fit their gaps
     directly, which TD learning from the rare shifts in the data does not. Returns the members'
     spread (sd across members of Q(s, a) minus its gear-mean at s, averaged over the rows: the
     gear-gap noise the mean removes) and the fit's final error."""
-    pol = learner.policy
+    dev = next(learner.critic.parameters()).device
     gen = torch.Generator().manual_seed(seed + 11)
-    s = torch.as_tensor(states, dtype=torch.float32)
+    s = torch.as_tensor(states, dtype=torch.float32, device=dev)
     m = learner.cfg.num_action_samples
+    noise_all = torch.randn((m, len(s), learner.spec.n_cont), generator=gen)  # drawn at once: chunking changes nothing
+    parts: dict[str, list[torch.Tensor]] = {"a": [], "ok": [], "target": [], "spread": []}
     with torch.no_grad():
-        mean, std, logits = pol(s)
-        a = (mean[None] + std[None] * torch.randn((m, *mean.shape), generator=gen)).clamp(-1.0, 1.0)  # [M, S, 1]
-        n_disc = logits.shape[-1]
-        ok = logits > 0.5 * MASKED_LOGIT  # [S, K]
-        obs = s[None].expand(m, -1, -1)
-        q = torch.stack([torch.stack([c(obs, a, F.one_hot(torch.full(obs.shape[:2], k), n_disc).float())
-                                      for k in range(n_disc)], -1) for c in critics])  # [E, M, S, K]
-        centred = q - (q * ok).sum(-1, keepdim=True) / ok.sum(-1, keepdim=True)
-        spread = centred.std(0)  # [M, S, K]
-        target = q.mean(0)
+        for lo in range(0, len(s), chunk_states):  # bounded memory: M x chunk rows per critic call
+            sc = s[lo:lo + chunk_states]
+            mean, std, logits = learner.policy(sc)
+            noise = noise_all[:, lo:lo + chunk_states].to(dev)
+            a = (mean[None] + std[None] * noise).clamp(-1.0, 1.0)  # [M, S, 1]
+            n_disc = logits.shape[-1]
+            ok = logits > 0.5 * MASKED_LOGIT  # [S, K]
+            obs = sc[None].expand(m, -1, -1)
+            hot = [F.one_hot(torch.full(obs.shape[:2], k, device=dev), n_disc).float() for k in range(n_disc)]
+            q = torch.stack([torch.stack([c(obs, a, h) for h in hot], -1) for c in critics])  # [E, M, S, K]
+            centred = q - (q * ok).sum(-1, keepdim=True) / ok.sum(-1, keepdim=True)
+            for key, value in (("a", a), ("ok", ok), ("target", q.mean(0)), ("spread", centred.std(0))):
+                parts[key].append(value)
+    a, ok = torch.cat(parts["a"], 1), torch.cat(parts["ok"], 0)
+    target, spread = torch.cat(parts["target"], 1), torch.cat(parts["spread"], 1)
     okm = ok[None].expand(m, -1, -1)
     m_idx, s_idx, k_idx = torch.nonzero(okm, as_tuple=True)
     y = target[m_idx, s_idx, k_idx]
@@ -254,7 +262,7 @@ def distil_critic_ensemble(learner: Any, critics: list[torch.nn.Module], states:
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     err = float("nan")
     for _ in range(steps):
-        pick = torch.randint(len(y), (rows,), generator=gen)
+        pick = torch.randint(len(y), (rows,), generator=gen).to(dev)
         pred = net(s[s_idx[pick]], a[m_idx[pick], s_idx[pick]], F.one_hot(k_idx[pick], n_disc).float())
         loss = F.mse_loss(pred, y[pick])
         opt.zero_grad(set_to_none=True)
