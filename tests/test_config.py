@@ -187,6 +187,8 @@ def test_the_starting_point_takes_its_own_seed_when_given(monkeypatch):
     assert seen == [4, 0]
     with pytest.raises(ConfigError, match=r"bc_seed=-1"):
         _compose("bc_seed=-1")
+    with pytest.raises(ConfigError, match=r"agent\.bc_critic_ensemble=0.*an integer >= 1"):
+        _compose("agent.bc_critic_ensemble=0")
 
 
 def test_the_quick_and_paper_presets_start_from_an_ensemble_critic_on_60000_steps():
