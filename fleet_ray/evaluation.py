@@ -87,7 +87,7 @@ def trained_policies(run_dir: Path, cfg, which: str = "all") -> dict[str, tuple[
     if which in ("all", "vehicles"):
         for i in range(cfg.fleet.size):
             ckpt = CheckpointDir(root / f"vehicle_{i}")
-            found = ckpt.load_latest()
+            found = ckpt.load_latest(buffer=False)
             if found is not None:
                 out[f"vehicle_{i}"] = (found[1]["learner"]["policy"], str(ckpt.paths()[-1]))
     published = scheme(cfg.algo)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import numpy as np
 import pandas as pd
 import pytest
 import torch
@@ -36,6 +37,92 @@ def test_truncated_checkpoint_is_a_clear_error_and_previous_is_used(tmp_path, ca
         idx, state = d.load_latest()
     assert (idx, state["i"]) == (1, 1)
     assert "falling back to the previous checkpoint" in caplog.text
+
+
+def _assert_same_buffer(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for k in a:
+        if isinstance(a[k], torch.Tensor):
+            assert torch.equal(a[k], b[k]), k
+        else:
+            assert a[k] == b[k], k
+
+
+def test_checkpoints_write_only_new_transitions_and_rebuild_the_whole_buffer(tmp_path):
+    """Each save writes the transitions added since the previous one (one segment file); loading
+    rebuilds exactly the buffer's state_dict, across the ring's wrap and across breaks between
+    trajectories (a break after a segment's last transition is known only from the next segment)."""
+    from fleet_ray.agents.replay import ReplayBuffer
+    from test_replay import _trajectory
+
+    buf = ReplayBuffer(1, 1, capacity=50, seed=0)
+    d = CheckpointDir(tmp_path, keep=2)
+    written = []
+    for i, (start, n) in enumerate([(0, 20), (20, 15), (100, 12), (112, 30), (500, 3), (503, 40)], start=1):
+        buf.add_batch(_trajectory(start, n))  # (100, ...) and (500, ...) do not continue the stream
+        before = {p.name for p in tmp_path.glob("buffer_*.pt")}
+        d.save(i, {"i": i, "buffer": buf.state_dict()})
+        new = {p.name for p in tmp_path.glob("buffer_*.pt")} - before
+        assert len(new) == 1
+        rows = torch.load(tmp_path / new.pop(), weights_only=True)["obs"].shape[0]
+        written.append(rows)
+        assert rows == min(n, 50), "only the new transitions are written"
+        idx, state = CheckpointDir(tmp_path).load_latest()
+        assert idx == i
+        _assert_same_buffer(state["buffer"], buf.state_dict())
+        fresh = ReplayBuffer(1, 1, capacity=50, seed=1)
+        fresh.load_state_dict(state["buffer"])
+        assert np.array_equal(fresh.brk, buf.brk)
+    # Segments no kept checkpoint lists are gone; the two kept checkpoints' segments are all there.
+    listed = set()
+    for path in d.paths():
+        listed |= {s[0] for s in torch.load(path, weights_only=True)["buffer"]["segments"]}
+    assert {p.name for p in tmp_path.glob("buffer_*.pt")} == listed
+    # Readers of weights and metadata skip the buffer.
+    assert "buffer" not in CheckpointDir(tmp_path).load_latest(buffer=False)[1]
+
+
+def test_a_restored_owner_continues_its_segments_from_the_checkpoint_it_loaded(tmp_path, caplog):
+    """The newest checkpoint is corrupt: the previous one is loaded with its own buffer, and the
+    saves after it continue from there (not from the lost checkpoint's segments)."""
+    from fleet_ray.agents.replay import ReplayBuffer
+    from test_replay import _trajectory
+
+    buf = ReplayBuffer(1, 1, capacity=100, seed=0)
+    d = CheckpointDir(tmp_path, keep=2)
+    buf.add_batch(_trajectory(0, 10))
+    d.save(1, {"buffer": buf.state_dict()})
+    kept = buf.state_dict()
+    buf.add_batch(_trajectory(10, 10))
+    newest = d.save(2, {"buffer": buf.state_dict()})
+    newest.write_bytes(newest.read_bytes()[:100])
+    restored = CheckpointDir(tmp_path, keep=2)
+    with caplog.at_level(logging.WARNING):
+        idx, state = restored.load_latest()
+    assert idx == 1 and "falling back" in caplog.text
+    _assert_same_buffer(state["buffer"], kept)
+    again = ReplayBuffer(1, 1, capacity=100, seed=0)
+    again.load_state_dict(state["buffer"])
+    again.add_batch(_trajectory(50, 7))  # a different future this time
+    restored.save(2, {"buffer": again.state_dict()})
+    _assert_same_buffer(CheckpointDir(tmp_path).load_latest()[1]["buffer"], again.state_dict())
+
+
+def test_a_missing_buffer_segment_is_a_clear_error_and_the_previous_checkpoint_is_used(tmp_path, caplog):
+    from fleet_ray.agents.replay import ReplayBuffer
+    from test_replay import _trajectory
+
+    buf = ReplayBuffer(1, 1, capacity=100, seed=0)
+    d = CheckpointDir(tmp_path, keep=2)
+    buf.add_batch(_trajectory(0, 10))
+    d.save(1, {"i": 1, "buffer": buf.state_dict()})
+    buf.add_batch(_trajectory(10, 10))
+    d.save(2, {"i": 2, "buffer": buf.state_dict()})
+    (tmp_path / "buffer_000000000010_000000000020_000002.pt").unlink()
+    with pytest.raises(CheckpointError, match="buffer_000000000010_000000000020_000002.pt"):
+        CheckpointDir(tmp_path)._assemble(torch.load(d.paths()[-1], weights_only=True)["buffer"])
+    with caplog.at_level(logging.WARNING):
+        assert CheckpointDir(tmp_path).load_latest()[1]["i"] == 1
 
 
 class Evil:

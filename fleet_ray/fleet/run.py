@@ -45,7 +45,7 @@ def _routes_done(run_dir: Path, fleet_size: int) -> tuple[dict[int, int], dict[i
     the last of them that the checkpoint carries."""
     done, last_rows = {}, {}
     for i in range(fleet_size):
-        found = CheckpointDir(run_dir / "checkpoints" / f"vehicle_{i}").load_latest()
+        found = CheckpointDir(run_dir / "checkpoints" / f"vehicle_{i}").load_latest(buffer=False)
         done[i] = found[0] if found else 0
         if found and found[1].get("last_row"):
             last_rows[i] = dict(found[1]["last_row"])
