@@ -202,3 +202,15 @@ def test_the_quick_and_paper_presets_start_from_an_ensemble_critic_on_60000_step
         assert (cfg.agent.bc_critic_ensemble, cfg.bc_steps) == (3, 60000), preset
     assert _compose("preset=smoke").agent.bc_critic_ensemble == 1
     assert MPOConfig().bc_critic_ensemble == 1
+
+
+def test_the_quick_and_paper_presets_widen_the_gear_anchor():
+    """Round 10 (docs/learner.md, item 10): from the ensemble start, a gear anchor bound of 0.5 closed
+    84 / 54 / 71 % of the hold-out headroom against 82 / 38 / 64 % at 0.3. The library default and the
+    smoke preset keep 0.3, the bound the anchor's own regression test (tests/test_anchor.py) holds."""
+    from fleet_ray.agents import MPOConfig
+
+    for preset in ("quick", "paper"):
+        assert _compose(f"preset={preset}").agent.anchor_kl_discrete == 0.5, preset
+    assert _compose("preset=smoke").agent.anchor_kl_discrete == 0.3
+    assert MPOConfig().anchor_kl_discrete == 0.3

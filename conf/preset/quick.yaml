@@ -17,6 +17,10 @@ agent:
   # distilled to their mean. With one critic on 20,000 the seeds' starting gear gaps disagreed in sign
   # and decided each fleet's result (docs/learner.md, item 9).
   bc_critic_ensemble: 3
+  # The gear anchor's bound around the clone (not in the paper): 0.3 bound from route 10 on once the
+  # start's critics agreed, and the seeds' vehicles flipped back to the start's schedule; 0.5 closed
+  # 84/54/71 % of the hold-out headroom against 82/38/64 % (docs/learner.md, item 10).
+  anchor_kl_discrete: 0.5
 sharing:
   regression_iterations: 100
   states_per_agent: 1024
