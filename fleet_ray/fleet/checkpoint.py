@@ -60,6 +60,7 @@ class CheckpointDir:
         # The segments ([name, start, end]) of the checkpoint this object last saved or loaded: the next
         # save appends to them.
         self._segments: list[list] = []
+        self._listed: dict[str, set[str]] = {}  # checkpoint file name -> the segments it lists
 
     def paths(self) -> list[Path]:
         if not self.directory.exists():
@@ -72,6 +73,7 @@ class CheckpointDir:
             obj = dict(obj, buffer=self._write_segments(index, obj["buffer"]))
         path = self.directory / f"ckpt_{index:06d}.pt"
         save_atomic(obj, path)
+        self._listed[path.name] = {seg[0] for seg in (_segment_list(obj) or [])}
         for old in self.paths()[:-self.keep]:
             old.unlink(missing_ok=True)
         self._delete_unlisted_segments()
@@ -90,6 +92,7 @@ class CheckpointDir:
                     else:
                         state.pop("buffer")
                     self._segments = segments
+                self._listed[path.name] = {seg[0] for seg in (segments or [])}
                 return int(_NAME.match(path.name).group(1)), state
             except CheckpointError as err:
                 log.warning("%s; falling back to the previous checkpoint", err)
@@ -137,14 +140,21 @@ class CheckpointDir:
         return state
 
     def _delete_unlisted_segments(self) -> None:
-        listed = {s[0] for s in self._segments}
-        for path in self.paths()[:-1]:  # the older kept checkpoints (the newest is self._segments)
-            try:
-                listed |= {s[0] for s in (_segment_list(load(path)) or [])}
-            except CheckpointError:
-                pass
-        for p in self.directory.iterdir():
-            if _SEGMENT.match(p.name) and p.name not in listed:
+        segment_files = [p for p in self.directory.iterdir() if _SEGMENT.match(p.name)]
+        if not segment_files:  # an owner without a buffer (the coordinator): nothing to read
+            return
+        listed: set[str] = set()
+        kept = self.paths()
+        self._listed = {name: segs for name, segs in self._listed.items() if name in {p.name for p in kept}}
+        for path in kept:  # the kept checkpoints; one written before this process is read once
+            if path.name not in self._listed:
+                try:
+                    self._listed[path.name] = {seg[0] for seg in (_segment_list(load(path)) or [])}
+                except CheckpointError:
+                    continue
+            listed |= self._listed[path.name]
+        for p in segment_files:
+            if p.name not in listed:
                 p.unlink(missing_ok=True)
 
 
