@@ -133,6 +133,10 @@ class VehicleWorker:
     def routes_done(self) -> int:
         return self.vehicle.routes_done
 
+    def last_row(self) -> dict:
+        """The metrics row of the last route in this vehicle's state (its checkpoint's, after a restart)."""
+        return dict(self.vehicle.last_row)
+
     def join(self, route_idx: int) -> int:
         """Join the running fleet at route_idx from the newest published policy (fleet.join)."""
         self.vehicle.join(self.exchange.latest(), route_idx)
@@ -402,12 +406,19 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
                                 type(err).__name__)
                     t_down = time.perf_counter()
                     resumed_at = _await_restart(actors[vid])
+                    lost: dict = {}
                     if resumed_at < span[vid].start:  # it died before its first checkpoint: join again
                         resumed_at = ray.get(actors[vid].join.remote(span[vid].start))
+                    elif resumed_at > done[vid]:
+                        # It died after checkpointing a route but before its reply reached the driver: that
+                        # route's row is in the checkpoint (as on resume); only its timings are lost.
+                        lost = ray.get(actors[vid].last_row.remote())
                     recovery_s.append(time.perf_counter() - t_down)
                     log.warning("vehicle %d is back at route %d after %.1f s", vid, resumed_at, recovery_s[-1])
-                    pending[actors[vid].run_route.remote()] = vid
-                    continue
+                    if lost.get("route_idx") != resumed_at - 1:
+                        pending[actors[vid].run_route.remote()] = vid
+                        continue
+                    row, outs = lost, []
                 on_route(row, outs)
                 done[vid] = row["route_idx"] + 1
                 if done[vid] < span[vid].stop:
