@@ -17,9 +17,9 @@ agent:
   # distilled to their mean. With one critic on 20,000 the seeds' starting gear gaps disagreed in sign
   # and decided each fleet's result (docs/learner.md, item 9).
   bc_critic_ensemble: 3
-  # The gear anchor's bound around the clone (not in the paper): 0.3 bound from route 10 on once the
-  # start's critics agreed, and the seeds' vehicles flipped back to the start's schedule; 0.5 closed
-  # 84/54/71 % of the hold-out headroom against 82/38/64 % (docs/learner.md, item 10).
+  # The gear anchor's bound around the clone (not in the paper): from the ensemble start the gear KL
+  # reached 0.3 by routes 10-15 in every seed; 0.5 closed 84/54/71 % of the hold-out headroom against
+  # 82/38/64 % over 20 routes. Over 60 routes both give the gains back alike (docs/learner.md, item 10).
   anchor_kl_discrete: 0.5
 sharing:
   regression_iterations: 100
