@@ -43,7 +43,8 @@ def _dir_bytes(path: Path) -> int:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--start", type=int, default=60_000, help="clone rollouts in the buffer at the start (bc_steps)")
-    ap.add_argument("--route-steps", type=int, default=2_500, help="transitions per route (quick preset: 2,500 s at 1 s)")
+    ap.add_argument("--route-steps", type=int, default=2_500,
+                    help="transitions per route (quick preset: 2,500 s at 1 s)")
     ap.add_argument("--routes", type=int, default=20)
     ap.add_argument("--capacity", type=int, default=300_000)
     args = ap.parse_args()
@@ -75,8 +76,8 @@ def main() -> None:
         _, loaded = CheckpointDir(seg_dir).load_latest()
         t_load = time.perf_counter() - t0
         ref = buf.state_dict()
-        same = all(torch.equal(loaded["buffer"][k], ref[k]) if isinstance(ref[k], torch.Tensor) else loaded["buffer"][k] == ref[k]
-                   for k in ref)
+        got = loaded["buffer"]
+        same = all(torch.equal(got[k], v) if isinstance(v, torch.Tensor) else got[k] == v for k, v in ref.items())
     seg_total = sum(r["segments_bytes_written"] for r in rows)
     whole_total = sum(r["whole_bytes_written"] for r in rows)
     print(json.dumps({

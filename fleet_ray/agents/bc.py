@@ -167,7 +167,8 @@ def warm_critic(weights: dict[str, torch.Tensor], cfg: MPOConfig, make_env: Call
                 tau_critic: float = 0.05
                 ) -> tuple[dict[str, torch.Tensor], dict[str, Any], dict[str, np.ndarray], dict[str, float]]:
     """Policy evaluation of a starting policy: roll it out as a vehicle would (stochastic, num_steps
-    transitions), then `critic_steps` Retrace critic steps towards its own value, no policy step. With `cfg.bc_critic_ensemble` = K > 1, K critics
+    transitions), then `critic_steps` Retrace critic steps towards its own value, no policy step.
+    With `cfg.bc_critic_ensemble` = K > 1, K critics
     (different initialisations and minibatches, the same rollouts) are warmed up and the first is
     then regressed onto their mean (`distil_critic_ensemble`). `afterstate` (index, offset)
     configures the critics' afterstate block first; critic_steps = 0 returns the untrained critic so
