@@ -86,8 +86,8 @@ def test_a_wrong_critic_traps_plain_mpo_but_not_the_defaults(bc_cache, monkeypat
     plain, _ = _drive_with_wrong_critic(weights, plain_cfg, route, monkeypatch)
     assert plain["reward_per_step"] < start - 0.05, (plain, start)  # the trap: the check can fail
     # the defaults: the transmission's reversal inhibit and rev-limit upshift on, the anchor at its bound
-    # (the library's 0.3 and the quick and paper presets' wider 0.5)
-    for cfg in (CFG, dataclasses.replace(CFG, anchor_kl_discrete=0.5)):
+    # (the library's 0.3 and the quick and paper presets' wider 1.0)
+    for cfg in (CFG, dataclasses.replace(CFG, anchor_kl_discrete=1.0)):
         held, diag = _drive_with_wrong_critic(weights, cfg, route, monkeypatch, EnvConfig())
         assert held["reward_per_step"] >= start - 0.02, (cfg.anchor_kl_discrete, held, start)
         assert held["shifts_per_km"] <= 3.0 * start_shifts + 1.0, (cfg.anchor_kl_discrete, held)

@@ -205,12 +205,13 @@ def test_the_quick_and_paper_presets_start_from_an_ensemble_critic_on_60000_step
 
 
 def test_the_quick_and_paper_presets_widen_the_gear_anchor():
-    """Round 10 (docs/learner.md, item 10): from the ensemble start, a gear anchor bound of 0.5 closed
-    84 / 54 / 71 % of the hold-out headroom against 82 / 38 / 64 % at 0.3. The library default and the
-    smoke preset keep 0.3, the bound the anchor's own regression test (tests/test_anchor.py) holds."""
+    """Round 10 (docs/learner.md, item 10): from the ensemble start, a gear anchor bound of 1.0 closed
+    85 / 65 / 72 % of the hold-out headroom, 0.5 84 / 54 / 71 %, 0.3 82 / 38 / 64 %. The library default
+    and the smoke preset keep 0.3; the anchor's regression test (tests/test_anchor.py) holds the trap
+    off at 0.3 and at 1.0."""
     from fleet_ray.agents import MPOConfig
 
     for preset in ("quick", "paper"):
-        assert _compose(f"preset={preset}").agent.anchor_kl_discrete == 0.5, preset
+        assert _compose(f"preset={preset}").agent.anchor_kl_discrete == 1.0, preset
     assert _compose("preset=smoke").agent.anchor_kl_discrete == 0.3
     assert MPOConfig().anchor_kl_discrete == 0.3

@@ -27,7 +27,7 @@ agent:
   min_replay_size: 3072
   bc_critic_steps: 1000  # critic warm-up (cached with the clone): 1,000 x 3,072 samples
   bc_critic_ensemble: 3  # 3 warmed-up critics, distilled to their mean (docs/learner.md, item 9)
-  anchor_kl_discrete: 0.5  # the gear anchor's bound around the clone (docs/learner.md, item 10)
+  anchor_kl_discrete: 1.0  # the gear anchor's bound around the clone (docs/learner.md, item 10)
 sharing:
   beta: 0.8
   regression_iterations: 300

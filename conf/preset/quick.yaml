@@ -18,9 +18,10 @@ agent:
   # and decided each fleet's result (docs/learner.md, item 9).
   bc_critic_ensemble: 3
   # The gear anchor's bound around the clone (not in the paper): from the ensemble start the gear KL
-  # reached 0.3 by routes 10-15 in every seed; 0.5 closed 84/54/71 % of the hold-out headroom against
-  # 82/38/64 % over 20 routes. Over 60 routes both give the gains back alike (docs/learner.md, item 10).
-  anchor_kl_discrete: 0.5
+  # reached 0.3 by routes 10-15 in every seed. Over 20 routes on the hold-out route 0.3 closed 82/38/64 %
+  # of the headroom, 0.5 84/54/71 %, 1.0 85/65/72 % (its KL stayed below 0.6: it no longer binds). With the
+  # reversal inhibit and the upshift floor no bound let the greedy policy hunt (docs/learner.md, item 10).
+  anchor_kl_discrete: 1.0
 sharing:
   regression_iterations: 100
   states_per_agent: 1024
