@@ -145,7 +145,8 @@ class CheckpointDir:
             return
         listed: set[str] = set()
         kept = self.paths()
-        self._listed = {name: segs for name, segs in self._listed.items() if name in {p.name for p in kept}}
+        kept_names = {p.name for p in kept}
+        self._listed = {name: segs for name, segs in self._listed.items() if name in kept_names}
         for path in kept:  # the kept checkpoints; one written before this process is read once
             if path.name not in self._listed:
                 try:
