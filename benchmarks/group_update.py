@@ -44,7 +44,7 @@ def contributions(n: int, b: int, hidden: list[int]) -> list[AgentContribution]:
 
 def group_update(cs: list[AgentContribution], a: argparse.Namespace, minibatch: int) -> dict[str, float]:
     cfg = SharingConfig(regression_iterations=a.iterations, states_per_agent=a.states, num_action_samples=a.samples,
-                        minibatch_size=minibatch, device=a.device)
+                        minibatch_size=minibatch, device=a.device, fused_elu=a.elu == "fused")
     return GroupPolicyLearner(OBS, ACT, a.hidden, cfg, seed=0).update(cs)[1]
 
 
@@ -72,6 +72,9 @@ def main() -> None:
     p.add_argument("--impala-batches", type=int, default=20, help="0: skip the IMPALA central update")
     p.add_argument("--impala-batch-size", type=int, default=3072)
     p.add_argument("--impala-repeats", type=int, default=2)
+    p.add_argument("--elu", choices=["fused", "eager"], default="fused",
+                   help="fused: the bf16 passes' ELUs compiled (sharing.fused_elu, agent.fused_elu for the IMPALA "
+                        "update: preset=paper's setting); eager: F.elu (the other presets')")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     peak_before = matmul_peak_gflops(device=a.device)
@@ -116,7 +119,7 @@ def main() -> None:
     if a.impala_batches:
         mcfg = MPOConfig(hidden_sizes=a.hidden, batch_size=a.impala_batch_size, num_batches=a.impala_batches,
                          num_action_samples=a.samples, device=a.device, min_replay_size=a.impala_batch_size,
-                         sample_eval_dtype="auto")  # as the fleet runs it (conf/agent/mpo.yaml)
+                         sample_eval_dtype="auto", fused_elu=a.elu == "fused")  # as preset=paper runs it
         central = CentralLearner(OBS, ACT, mcfg, seed=0)
         fill(central, max(20 * a.impala_batch_size, 4 * a.impala_batch_size))
         central.learner.update(num_batches=1)  # warm-up
@@ -133,6 +136,7 @@ def main() -> None:
     out["matmul_peak_gflops_before"], out["matmul_peak_gflops_after"] = peak_before, matmul_peak_gflops(device=a.device)
     out["eval_dtype"], out["regression_dtype"] = SharingConfig.eval_dtype, SharingConfig.regression_dtype
     out["impala_sample_eval_dtype"] = "auto"
+    out["elu"] = a.elu
     print(json.dumps(out))
 
 

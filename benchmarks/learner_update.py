@@ -1,9 +1,9 @@
 """Wall time of one MPO learner update at the paper's scale (20 x 3072, M = 30, 3 x 256), with and
-without the group-KL term, for each sample-pass dtype (round-robin in one process, so drifting load
-hits every variant alike); a per-phase profile, the dominant pass's throughput beside this machine's
+without the group-KL term, for each sample-pass variant (float32; bf16; bf16 with the compiled ELU,
+agent.fused_elu), round-robin in one process, so drifting load hits every variant alike; a per-phase profile, the dominant pass's throughput beside this machine's
 matmul peak measured in the same run, and the act() latency (p50 / p99). Prints one JSON object.
 
-    python benchmarks/learner_update.py                 # paper scale, 2 threads, 3 repeats, fp32 and bf16
+    python benchmarks/learner_update.py                 # paper scale, 2 threads, 3 repeats, every variant
     python benchmarks/learner_update.py --num-batches 2 --batch-size 384 --repeats 1   # quick check
 """
 from __future__ import annotations
@@ -55,8 +55,9 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--transitions", type=int, default=50_000)
     p.add_argument("--device", default="cpu")
-    p.add_argument("--sample-eval-dtypes", nargs="+", default=["float32", "bfloat16"],
-                   choices=["float32", "bfloat16"])
+    p.add_argument("--sample-eval-dtypes", nargs="+", default=["float32", "bfloat16", "bfloat16_fused_elu"],
+                   choices=["float32", "bfloat16", "bfloat16_fused_elu"],
+                   help="bfloat16_fused_elu: bf16 with agent.fused_elu (preset=paper's setting)")
     p.add_argument("--chunk-rows", type=int, default=MPOConfig.sample_eval_chunk_rows)
     a = p.parse_args()
     torch.set_num_threads(a.threads)
@@ -67,13 +68,14 @@ def main() -> None:
     learners, group = {}, None
     for dt in a.sample_eval_dtypes:
         cfg = MPOConfig(hidden_sizes=a.hidden, batch_size=a.batch_size, num_batches=a.num_batches,
-                        num_action_samples=a.samples, device=a.device, sample_eval_dtype=dt,
+                        num_action_samples=a.samples, device=a.device, sample_eval_dtype=dt.removesuffix("_fused_elu"),
+                        fused_elu=dt.endswith("_fused_elu"),
                         sample_eval_chunk_rows=a.chunk_rows)
         learners[dt] = MPOLearner(obs_space, act_space, cfg, seed=0)
         fill(learners[dt], a.transitions, 200, seed=0)
         if group is None:
             group = GroupPolicy(0, MPOLearner(obs_space, act_space, cfg, seed=1).policy_weights())
-        learners[dt].update(num_batches=1)  # warm-up (allocator, kernels)
+        learners[dt].update(num_batches=1)  # warm-up (allocator, kernels, the fused ELU's compilation)
         learners[dt].update(group, num_batches=1)
     keys = [(dt, kind) for dt in a.sample_eval_dtypes for kind in ("without_group_kl", "with_group_kl")]
     times: dict[tuple[str, str], list[float]] = {k: [] for k in keys}
@@ -103,7 +105,7 @@ def main() -> None:
             "profile_one_update_with_group_kl_s": profile,
             "sample_pass_gflop": round(flop / 1e9, 1),
             "sample_pass_gflops": round(gflops, 1),
-            "sample_pass_share_of_peak": round(gflops / peak_before[dt], 3),
+            "sample_pass_share_of_peak": round(gflops / peak_before[dt.removesuffix("_fused_elu")], 3),
         }
     peak_after = matmul_peak_gflops(device=a.device)
     load_after = os.getloadavg()
@@ -122,10 +124,11 @@ def main() -> None:
         q = np.quantile(np.asarray(lat) * 1e3, [0.5, 0.99])
         act_ms[f"threads_{threads}"] = {"p50": round(float(q[0]), 4), "p99": round(float(q[1]), 4),
                                         "mean": round(float(np.mean(lat) * 1e3), 4)}
-    ratio = None
-    if {"float32", "bfloat16"} <= set(variants):
-        ratio = round(variants["bfloat16"]["update_s_median"]["with_group_kl"]
-                      / variants["float32"]["update_s_median"]["with_group_kl"], 3)
+    def ratio_of(num: str, den: str) -> float | None:
+        if {num, den} <= set(variants):
+            return round(variants[num]["update_s_median"]["with_group_kl"] / variants[den]["update_s_median"]["with_group_kl"], 3)
+        return None
+    ratio = ratio_of("bfloat16", "float32")
     print(json.dumps({
         "benchmark": "learner_update", "device": a.device, "torch_threads": a.threads,
         "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
@@ -133,6 +136,7 @@ def main() -> None:
         "hidden": a.hidden, "repeats": a.repeats, "sample_eval_chunk_rows": a.chunk_rows,
         "matmul_peak_gflops_before": peak_before, "matmul_peak_gflops_after": peak_after,
         "variants": variants, "ratio_bf16_over_fp32_with_group_kl": ratio,
+        "ratio_fused_elu_over_bf16_with_group_kl": ratio_of("bfloat16_fused_elu", "bfloat16"),
         "paper_s": {"without_group_kl": 7.35, "with_group_kl": 8.03, "device": "NVIDIA RTX A1000"},
         "act_ms": act_ms,
         "loadavg_1_5_15_before": [round(x, 2) for x in load_before],

@@ -5,7 +5,8 @@ inherits another's allocations:
 
 - vehicle: what a vehicle actor holds at paper scale (docs/DESIGN.md scales): the environment, an
   MPO learner with 3x256 networks, target networks, anchor and group policy, Adam states, and a
-  replay buffer filled to its 300,000-transition capacity, after one learner update with a paper
+  replay buffer filled to its 300,000-transition capacity, with the sample pass as the fleet runs
+  it at paper scale (`auto`: bf16 where the CPU has AMX; the compiled ELU unless --elu eager), after one learner update with a paper
   batch (3,072 transitions, M = 30; a whole update is 20 such batches one after another, so its
   peak is one batch's);
 - coordinator: the group learner at paper scale holding 20 contributions (policy, critic and 3,072
@@ -14,7 +15,7 @@ inherits another's allocations:
 - driver: the driver process of a whole `preset=smoke` run on local Ray (outputs, the starting
   point, Ray's client); the actors are other processes.
 
-    python benchmarks/memory.py [--vehicles-target-gb 0.6]
+    python benchmarks/memory.py [--vehicles-target-gb 0.6] [--elu fused|eager] [--skip-driver]
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ import tempfile
 GB = 1024 ** 3
 
 VEHICLE = r"""
-import resource, time, numpy as np, torch
+import resource, sys, time, numpy as np, torch
 torch.set_num_threads(1)
 from fleet_ray.agents import MPOLearner
 from fleet_ray.agents.config import MPOConfig
@@ -37,7 +38,8 @@ from fleet_ray.routes import load_cycle
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 env = PowertrainEnv(load_cycle("truck_regional_delivery_18t"), randomize=True)
 cfg = MPOConfig(hidden_sizes=[256, 256, 256], batch_size=3072, num_batches=1, num_action_samples=30,
-                replay_capacity=300_000)
+                replay_capacity=300_000, sample_eval_dtype="auto",  # as preset=paper runs it
+                fused_elu=sys.argv[1] == "fused")
 learner = MPOLearner(env.observation_space, env.action_space, cfg, seed=0)
 learner.set_anchor(learner.policy_weights())
 rng = np.random.default_rng(0)
@@ -59,7 +61,7 @@ print({"peak_rss_bytes": peak, "after_imports_rss_bytes": base, "transitions": l
 """
 
 COORDINATOR = r"""
-import resource, numpy as np, torch
+import resource, sys, numpy as np, torch
 torch.set_num_threads(1)
 from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet
 from fleet_ray.core import AgentContribution
@@ -77,7 +79,7 @@ for i in range(20):
         i, PolicyNet(env.observation_space, spec, hidden).state_dict(), CriticNet(env.observation_space, spec, hidden).state_dict(),
         rng.uniform(env.observation_space.low, env.observation_space.high, (3072, env.observation_space.shape[0])).astype(np.float32)))
 learner = GroupPolicyLearner(env.observation_space, env.action_space, hidden,
-                             SharingConfig(regression_iterations=2), seed=0)
+                             SharingConfig(regression_iterations=2, fused_elu=sys.argv[1] == "fused"), seed=0)
 learner.update(contributions)
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 print({"peak_rss_bytes": peak, "after_imports_rss_bytes": base, "contributions": len(contributions)})
@@ -106,10 +108,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicles-target-gb", type=float, default=0.6)
     ap.add_argument("--skip-driver", action="store_true")
+    ap.add_argument("--elu", choices=["fused", "eager"], default="fused",
+                    help="fused: the vehicle and coordinator with the compiled ELU (preset=paper's fused_elu); "
+                         "eager: F.elu")
     args = ap.parse_args()
     out: dict = {"benchmark": "memory", "command": " ".join(["python", "benchmarks/memory.py"] + sys.argv[1:])}
-    out["vehicle"] = measure(VEHICLE)
-    out["coordinator_20"] = measure(COORDINATOR)
+    out["elu"] = args.elu
+    out["vehicle"] = measure(VEHICLE, args.elu)
+    out["coordinator_20"] = measure(COORDINATOR, args.elu)
     if not args.skip_driver:
         with tempfile.TemporaryDirectory() as run_dir, tempfile.TemporaryDirectory() as cache:
             out["driver_smoke_local_ray"] = measure(DRIVER, run_dir + "/run", cache)

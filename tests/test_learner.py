@@ -264,3 +264,61 @@ def test_auto_sample_dtype_follows_the_hardware(monkeypatch):
     assert MPOLearner(OBS, SPACES["hybrid"], small_cfg()).sample_dtype is None  # the library default: float32
     with pytest.raises(ConfigError, match="agent.sample_eval_dtype"):
         small_cfg(sample_eval_dtype="float16")
+
+
+def test_fused_bf16_elu_rounds_as_elu_does():
+    """The fused ELU of the bf16 sample passes (exp(x) - 1 in float32, rounded to bf16) against F.elu in
+    float32 rounded to bf16, over every finite bf16 value in [-20, 20]: the same value wherever
+    |x| >= 6e-5, and within exp(x) - 1's absolute error (1.2e-7) of it below that."""
+    from fleet_ray.agents.networks import reduced_precision_elu
+    bits = torch.arange(-2 ** 15, 2 ** 15, dtype=torch.int32).to(torch.int16)
+    x = bits.view(torch.bfloat16)
+    x = x[torch.isfinite(x) & (x.float().abs() <= 20)]
+    got = reduced_precision_elu(x)
+    want = torch.nn.functional.elu(x.float()).bfloat16()
+    assert got.dtype == torch.bfloat16 and got.shape == x.shape
+    large = x.float().abs() >= 6e-5
+    assert large.sum() > 4000 and (x.float()[large] < 0).sum() > 2000
+    assert torch.equal(got[large], want[large])
+    assert (got.float() - want.float())[~large].abs().max() <= 1.2e-7
+
+
+def test_fused_elu_only_outside_autograd_and_same_q(monkeypatch):
+    """The bf16 critic pass is the same with the fused ELU as with F.elu (within bf16's rounding); it
+    runs only when asked for, and under autograd the plain ELU runs, so gradients are F.elu's."""
+    from fleet_ray.agents import networks
+    net = critic_with_afterstate()
+    g = torch.Generator().manual_seed(3)
+    s = torch.rand((300, 3), generator=g) * 10 - 5
+    a_c, a_d = torch.rand((300, 1), generator=g) * 2 - 1, networks.one_hot(torch.randint(0, 3, (300,), generator=g), 3)
+    calls = []
+    real = networks.reduced_precision_elu
+    monkeypatch.setattr(networks, "reduced_precision_elu", lambda x: calls.append(x.shape) or real(x))
+    with torch.no_grad():
+        eager = net(s, a_c, a_d, torch.bfloat16)
+        assert not calls  # off unless asked for (agent.fused_elu / sharing.fused_elu)
+        fused = net(s, a_c, a_d, torch.bfloat16, fused_elu=True)
+    assert len(calls) == 2  # critic_with_afterstate has two ELU layers
+    plain = net(s, a_c, a_d, torch.bfloat16, fused_elu=True)
+    assert len(calls) == 2  # not under autograd
+    assert (fused - eager).abs().max() < 1e-3
+    assert (fused - plain.detach()).abs().max() < 1e-3
+    plain.sum().backward()
+    assert net.torso[3].weight.grad.abs().sum() > 0
+
+
+def test_fused_elu_falls_back_to_f_elu_where_it_cannot_compile(monkeypatch, caplog):
+    from fleet_ray.agents import networks
+
+    def broken(fn, **kw):
+        def call(x):
+            raise RuntimeError("no C++ compiler found")
+        return call
+    monkeypatch.setattr(networks, "_fused_elu", None)
+    monkeypatch.setattr(torch, "compile", broken)
+    x = torch.linspace(-3, 3, 101).bfloat16()
+    with caplog.at_level("WARNING"):
+        got = networks.reduced_precision_elu(x)
+    assert torch.equal(got, torch.nn.functional.elu(x))
+    assert "no C++ compiler found" in caplog.text and "F.elu" in caplog.text
+    assert networks._fused_elu is torch.nn.functional.elu  # decided once

@@ -28,6 +28,9 @@ agent:
   bc_critic_steps: 1000  # critic warm-up (cached with the clone): 1,000 x 3,072 samples
   bc_critic_ensemble: 3  # 3 warmed-up critics, distilled to their mean (docs/learner.md, item 9)
   anchor_kl_discrete: 1.0  # the gear anchor's bound around the clone (docs/learner.md, item 10)
+  # The bf16 sample passes' ELUs as one compiled kernel: 0.86-0.91x the update time at this scale, for
+  # 3-4 CPU s of compilation and 50-80 MB per process, paid back within a few updates (docs/learner.md, "Speed").
+  fused_elu: true
 sharing:
   beta: 0.8
   regression_iterations: 300
@@ -35,6 +38,7 @@ sharing:
   states_per_agent: 3072
   num_action_samples: 30
   minibatch_size: 3072
+  fused_elu: true  # the V_i pass's bf16 ELUs, as agent.fused_elu
 fleet:
   size: 5
   num_routes: 100

@@ -62,6 +62,10 @@ class MPOConfig:
     sample_eval_dtype: str = "float32"
     # ... and runs in chunks of at most this many (state, action) pairs (peak memory; docs/learner.md).
     sample_eval_chunk_rows: int = 4096
+    # With bf16 hidden layers, the sample passes' ELUs as one compiled kernel (exp in float32, not expm1):
+    # 0.86-0.91x the paper-scale update time, for 3-4 CPU s of compilation and 50-80 MB per process
+    # (docs/learner.md, "Speed"). On in preset=paper, where it pays back within a few updates.
+    fused_elu: bool = False
     torch_threads: int = 1
 
     def __post_init__(self) -> None:

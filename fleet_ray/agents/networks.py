@@ -14,8 +14,10 @@ Both are plain `nn.Module`s of parameters only, so `torch.func.stack_module_stat
 from __future__ import annotations
 
 import functools
+import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -170,15 +172,58 @@ def _cpu_has_bf16() -> bool:
     return bool(flags & {"amx_bf16", "avx512_bf16"})
 
 
-def after_first_layer(torso: nn.Sequential, h: torch.Tensor, hidden_dtype: torch.dtype | None) -> torch.Tensor:
+def _elu_by_exp(x: torch.Tensor) -> torch.Tensor:
+    """ELU(x) = x for x > 0, exp(x) - 1 otherwise, computed in float32 and returned in x's dtype."""
+    xf = x.float()
+    return torch.where(xf > 0, xf, torch.exp(xf) - 1.0).to(x.dtype)
+
+
+_fused_elu: Callable[[torch.Tensor], torch.Tensor] | None = None
+_log = logging.getLogger(__name__)
+
+
+def reduced_precision_elu(x: torch.Tensor) -> torch.Tensor:
+    """ELU of a bf16 / fp16 tensor outside autograd (the M-sample passes with agent.fused_elu /
+    sharing.fused_elu): one fused, vectorised kernel.
+
+    Eager ELU computes expm1, which runs 4x slower than exp on a CPU (3,584 x 256 values, 2 threads:
+    0.55 against 0.13 ms), and it is a third of the bf16 sample pass (docs/learner.md, "Speed").
+    exp(x) - 1 in float32 has an absolute error of at most 1.2e-7, below half a bf16 step of the result
+    wherever |x| > 6e-5: rounded to bf16 it equals F.elu's result there, and it is within 1.2e-7 of it
+    below (tested over every bf16 value in [-20, 20]). torch.compile fuses the cast, the exp, the select
+    and the cast back into one pass over the values, compiled once per process (dynamic shapes): 3-4 CPU s
+    even with inductor's on-disk cache warm, and 50-80 MB of resident memory, which is why it is opt-in.
+    Where it cannot compile (no C++ compiler), it logs why once and falls back to F.elu."""
+    global _fused_elu
+    if _fused_elu is None:
+        compiled = torch.compile(_elu_by_exp, dynamic=True)
+        try:
+            out = compiled(x)  # compiles here
+        except Exception as err:  # any backend failure: the eager function is the same ELU
+            _log.warning("torch.compile of the bf16 ELU failed (%s: %s); using F.elu, which is slower",
+                         type(err).__name__, str(err).splitlines()[0] if str(err) else "")
+            _fused_elu = nn.functional.elu
+            return _fused_elu(x)
+        _fused_elu = compiled
+        return out
+    return _fused_elu(x)
+
+
+def after_first_layer(torso: nn.Sequential, h: torch.Tensor, hidden_dtype: torch.dtype | None,
+                      fused_elu: bool = False) -> torch.Tensor:
     """The rest of an `mlp` torso from its first layer's pre-activation h, float32 out.
 
     The first layer's LayerNorm and tanh run in float32; with hidden_dtype set, every later Linear
     multiplies in that dtype (bf16: float32 accumulation on AMX / tensor cores, weights cast per call,
-    gradients flow back to the float32 weights), and the output is cast back to float32 for the heads."""
+    gradients flow back to the float32 weights), and the output is cast back to float32 for the heads.
+    With fused_elu, outside autograd, the reduced-precision ELUs are one compiled kernel each
+    (reduced_precision_elu)."""
+    fuse = fused_elu and hidden_dtype is not None and not torch.is_grad_enabled()
     for layer in torso[1:]:
         if isinstance(layer, nn.Linear) and hidden_dtype is not None:
             h = nn.functional.linear(h.to(hidden_dtype), layer.weight.to(hidden_dtype), layer.bias.to(hidden_dtype))
+        elif fuse and isinstance(layer, nn.ELU) and layer.alpha == 1.0:
+            h = reduced_precision_elu(h)
         else:
             h = layer(h)
     return h.float()
@@ -259,7 +304,7 @@ class CriticNet(nn.Module):
         return (per_action * a_disc_onehot.unsqueeze(-2)).sum(-1)
 
     def forward(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc_onehot: torch.Tensor,
-                hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
+                hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
         """Q [...]: obs [..., d] broadcasts against the actions [..., n_cont] / [..., n_disc], so M
         actions per state are scored from obs [1, S, d] without M copies of the states.
 
@@ -268,10 +313,11 @@ class CriticNet(nn.Module):
         (state, action) pair. hidden_dtype (e.g. torch.bfloat16) runs the hidden layers after the
         first in that dtype, with float32 accumulation in the matmuls (AMX on a Xeon, tensor
         cores on a GPU); the first layer, its LayerNorm and the Q head stay float32, so Q keeps
-        float32 resolution (a bf16 Q near -20 would be rounded to multiples of 0.125)."""
+        float32 resolution (a bf16 Q near -20 would be rounded to multiples of 0.125). fused_elu: the
+        bf16 ELUs as one compiled kernel each, outside autograd (reduced_precision_elu)."""
         x = (obs - self.obs_centre) / self.obs_half
         after = self.afterstate(x, a_disc_onehot)
         first, d = self.torso[0], x.shape[-1]
         h = (nn.functional.linear(x, first.weight[:, :d], first.bias)
              + nn.functional.linear(torch.cat([a_cont, a_disc_onehot, after], dim=-1), first.weight[:, d:]))
-        return self.q_head(after_first_layer(self.torso, h, hidden_dtype)).squeeze(-1)
+        return self.q_head(after_first_layer(self.torso, h, hidden_dtype, fused_elu)).squeeze(-1)

@@ -53,12 +53,14 @@ def agent_policies(template: nn.Module, stacked: Mapping[str, torch.Tensor], sta
 
 
 def agent_q(template: nn.Module, stacked: Mapping[str, torch.Tensor], states: torch.Tensor,
-            a_cont: torch.Tensor, a_disc_onehot: torch.Tensor, hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
+            a_cont: torch.Tensor, a_disc_onehot: torch.Tensor, hidden_dtype: torch.dtype | None = None,
+            fused_elu: bool = False) -> torch.Tensor:
     """Q_i(s, a) of every agent i at its own (state, action) rows: [N, R, *] -> [N, R]. The states may
     broadcast against the actions ([N, 1, R, d] against [N, M, R, *] gives [N, M, R]); hidden_dtype is
-    the critic's (CriticNet.forward)."""
+    the critic's, and fused_elu (CriticNet.forward)."""
     return torch.stack([functional_call(template, agent_weights(stacked, i), (states[i], a_cont[i], a_disc_onehot[i]),
-                                        {"hidden_dtype": hidden_dtype}) for i in range(a_cont.shape[0])])
+                                        {"hidden_dtype": hidden_dtype, "fused_elu": fused_elu})
+                        for i in range(a_cont.shape[0])])
 
 
 def greedy_actions(mean: torch.Tensor, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -94,7 +96,7 @@ def sample_value_actions(spec: ActionSpec, mode: str, num_samples: int, mean: to
 
 def q_at_samples(template: nn.Module, stacked: Mapping[str, torch.Tensor], states: torch.Tensor,
                  a_cont: torch.Tensor, a_disc: torch.Tensor, n_disc: int, chunk_rows: int,
-                 hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
+                 hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
     """Q_i(s, a_j) for the M sampled actions: states [N, B, d], actions [M, N, B, *] -> [N, B, M].
 
     Each call scores a few samples of a slice of one agent's states, about `chunk_rows` (sample,
@@ -107,7 +109,7 @@ def q_at_samples(template: nn.Module, stacked: Mapping[str, torch.Tensor], state
     step = min(b, chunk_rows)  # states per call
     per = max(1, chunk_rows // step)  # samples per call
     q = torch.cat([torch.cat([agent_q(template, stacked, states[:, None, r:r + step], ac[:, j:j + per, r:r + step],
-                                      one_hot(ad[:, j:j + per, r:r + step], n_disc), hidden_dtype)
+                                      one_hot(ad[:, j:j + per, r:r + step], n_disc), hidden_dtype, fused_elu)
                               for r in range(0, b, step)], 2)
                    for j in range(0, m, per)], 1)  # [N, M, B]
     return q.transpose(1, 2)
@@ -127,18 +129,18 @@ class AgentTargets:
 def evaluate_agents(policy_template: nn.Module, critic_template: nn.Module, policies: Mapping[str, torch.Tensor],
                     critics: Mapping[str, torch.Tensor], states: torch.Tensor, spec: ActionSpec, mode: str,
                     num_samples: int, generator: torch.Generator, chunk_rows: int = 4096,
-                    hidden_dtype: torch.dtype | None = None) -> AgentTargets:
+                    hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> AgentTargets:
     """pi_i(.|s), Q_i(s, a_g) and V_i(s) for every agent at its own states, in chunked passes; the
-    M-sample pass of V_i with the critics' hidden layers in hidden_dtype (CriticNet.forward)."""
+    M-sample pass of V_i with the critics' hidden layers in hidden_dtype, and fused_elu (CriticNet.forward)."""
     with torch.no_grad():
         step = chunk_rows
         outs = [agent_policies(policy_template, policies, states[:, r:r + step]) for r in range(0, states.shape[1], step)]
         mean, std, logits = (torch.cat(parts, 1) for parts in zip(*outs))
         g_cont, g_disc = greedy_actions(mean, logits)
         q_greedy = torch.cat([agent_q(critic_template, critics, states[:, r:r + step], g_cont[:, r:r + step],
-                                      one_hot(g_disc[:, r:r + step], spec.n_disc), hidden_dtype)
+                                      one_hot(g_disc[:, r:r + step], spec.n_disc), hidden_dtype, fused_elu)
                               for r in range(0, states.shape[1], step)], 1)  # same dtype as V: Q - V has no dtype bias
         a_cont, a_disc = sample_value_actions(spec, mode, num_samples, mean, std, logits, generator)
         v = state_value(q_at_samples(critic_template, critics, states, a_cont, a_disc, spec.n_disc, chunk_rows,
-                                     hidden_dtype))
+                                     hidden_dtype, fused_elu))
     return AgentTargets(mean, std, logits, q_greedy, v)

@@ -27,6 +27,8 @@ class SharingConfig:
     # The group network's hidden layers in the regression's forward and backward (same choices; the
     # weights, Adam and the losses stay float32).
     regression_dtype: str = "auto"
+    # The V_i / Q_i(s, a_g) pass's bf16 ELUs as one compiled kernel (agent.fused_elu; docs/learner.md).
+    fused_elu: bool = False
     device: str = "cpu"
     torch_threads: int = 1
     # algo=subgroup: how many group policies the coordinator distils (vehicles clustered by the states

@@ -121,7 +121,7 @@ class GroupPolicyLearner:
 
         targets = evaluate_agents(self._policy_template, self._critic_template, policies, critics, states, self.spec,
                                   self.cfg.value_action_sampling, self.cfg.num_action_samples, self.generator,
-                                  self.cfg.eval_chunk_rows, self.eval_dtype)
+                                  self.cfg.eval_chunk_rows, self.eval_dtype, self.cfg.fused_elu)
         tick = lap(times, "t_agent_targets_s", tick, self.device)
         zeta = (advantage_weights(targets.q_greedy, targets.v, self.cfg.beta, mask) if self.cfg.advantage_weighting
                 else mask.to(targets.q_greedy.dtype))  # the zeta = 1 ablation
