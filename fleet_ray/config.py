@@ -87,6 +87,11 @@ class RayConfig:
     num_cpus_coordinator: Optional[float] = None
     num_gpus_coordinator: float = 0.0
     max_restarts: int = 3
+    # mode=local only. false (default): the embedded runtime records no metrics and its agent samples
+    # the processes once a minute, not every 5 s: nothing shows them without a dashboard, and they cost
+    # about half a point of a 10-vehicle fleet's CPU (docs/fleet.md, "Overhead"). true: Ray's defaults (for a
+    # Prometheus that scrapes a local run).
+    local_metrics: bool = False
 
     def __post_init__(self) -> None:
         require(self.mode in ("local", "cluster", "serial"), "ray.mode", self.mode,

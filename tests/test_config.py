@@ -215,3 +215,39 @@ def test_the_quick_and_paper_presets_widen_the_gear_anchor():
         assert _compose(f"preset={preset}").agent.anchor_kl_discrete == 1.0, preset
     assert _compose("preset=smoke").agent.anchor_kl_discrete == 0.3
     assert MPOConfig().anchor_kl_discrete == 0.3
+
+
+def test_only_the_paper_preset_compiles_the_bf16_elu():
+    """The compiled ELU pays at paper scale (0.86-0.91x the learner update) and costs 3-4 CPU s and
+    50-80 MB per process (docs/learner.md, "Speed"): on in preset=paper, off by default and elsewhere."""
+    from fleet_ray.agents import MPOConfig
+    from fleet_ray.sharing import SharingConfig
+
+    paper = _compose("preset=paper")
+    assert paper.agent.fused_elu is True and paper.sharing.fused_elu is True
+    for preset in ("smoke", "quick"):
+        cfg = _compose(f"preset={preset}")
+        assert cfg.agent.fused_elu is False and cfg.sharing.fused_elu is False, preset
+    assert _compose().agent.fused_elu is False
+    assert MPOConfig().fused_elu is False and SharingConfig().fused_elu is False
+
+
+def test_embedded_ray_runs_without_its_metrics_unless_asked(monkeypatch):
+    """ray=local starts Ray with no metrics and the agent's process sampling once a minute (docs/fleet.md,
+    "Overhead"); ray.local_metrics=true keeps Ray's defaults; a reporter interval the user set is kept."""
+    from fleet_ray.fleet import ray_runner
+
+    calls = []
+    monkeypatch.setattr(ray_runner.ray, "init", lambda **kw: calls.append(kw))
+    monkeypatch.delenv("REPORTER_UPDATE_INTERVAL_MS", raising=False)
+    cfg = _compose("ray=local")
+    assert cfg.ray.local_metrics is False
+    ray_runner._ray_init(cfg.ray)
+    assert calls[-1]["_system_config"] == {"enable_metrics_collection": False}
+    assert os.environ["REPORTER_UPDATE_INTERVAL_MS"] == "60000"
+    monkeypatch.setenv("REPORTER_UPDATE_INTERVAL_MS", "2000")
+    ray_runner._ray_init(cfg.ray)
+    assert os.environ["REPORTER_UPDATE_INTERVAL_MS"] == "2000"
+    ray_runner._ray_init(_compose("ray=local", "ray.local_metrics=true").ray)
+    assert calls[-1]["_system_config"] == {}
+    assert calls[-1]["include_dashboard"] is False and calls[-1]["_node_ip_address"] == "127.0.0.1"

@@ -49,12 +49,25 @@ def init_ray(rc: RayConfig) -> bool:
     return True
 
 
+# An embedded runtime has no dashboard to show node statistics or metrics: unless ray.local_metrics,
+# its agent's reporter samples the processes once a minute instead of every 5 s, and the runtime
+# records no metrics (docs/fleet.md, "Overhead"). A reporter interval the user exported is kept.
+QUIET_LOCAL_ENV = {"REPORTER_UPDATE_INTERVAL_MS": "60000"}
+QUIET_LOCAL_SYSTEM_CONFIG = {"enable_metrics_collection": False}
+
+
 def _ray_init(rc: RayConfig) -> None:
     if rc.mode == "cluster":
         ray.init(address=rc.address, log_to_driver=True)
-    else:  # embedded, loopback only; token authentication stays on (Ray's default)
-        ray.init(include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=True,
-                 configure_logging=True, logging_level=logging.WARNING)
+        return
+    system_config: dict[str, Any] = {}
+    if not rc.local_metrics:
+        for key, value in QUIET_LOCAL_ENV.items():
+            os.environ.setdefault(key, value)
+        system_config = dict(QUIET_LOCAL_SYSTEM_CONFIG)
+    # embedded, loopback only; token authentication stays on (Ray's default)
+    ray.init(include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=True,
+             configure_logging=True, logging_level=logging.WARNING, _system_config=system_config)
 
 
 class _RayExchange:
