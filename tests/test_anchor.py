@@ -33,7 +33,7 @@ class DownshiftLovingCritic(nn.Module):
     """Q(s, a) = 5 if the gear action is a downshift else 0 (no parameters: it never learns)."""
 
     def forward(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc_onehot: torch.Tensor,
-                hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
+                hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
         return 5.0 * a_disc_onehot[..., 0]
 
 

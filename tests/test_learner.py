@@ -322,3 +322,20 @@ def test_fused_elu_falls_back_to_f_elu_where_it_cannot_compile(monkeypatch, capl
     assert torch.equal(got, torch.nn.functional.elu(x))
     assert "no C++ compiler found" in caplog.text and "F.elu" in caplog.text
     assert networks._fused_elu is torch.nn.functional.elu  # decided once
+
+
+def test_fused_elu_leaves_the_update_unchanged():
+    """Five updates with the compiled ELU give the policy that five updates with F.elu give (same seed,
+    bf16 sample pass): the compiled ELU changes no value that the bf16 pass keeps (bit-identical on the
+    development machine; the bound leaves room for another CPU's rounding of values below 6e-5)."""
+    weights = {}
+    for fused in (False, True):
+        cfg = small_cfg(sample_eval_dtype="bfloat16", fused_elu=fused, hidden_sizes=[64, 64, 64])
+        learner = MPOLearner(OBS, SPACES["hybrid"], cfg, seed=0)
+        start = learner.policy_weights()
+        fill(learner, SPACES["hybrid"], 300)
+        for _ in range(5):
+            learner.update()
+        weights[fused] = learner.policy_weights()
+    assert max((weights[True][k] - weights[False][k]).abs().max().item() for k in weights[True]) < 1e-5
+    assert max((weights[True][k] - start[k]).abs().max().item() for k in start) > 1e-3  # the updates moved it

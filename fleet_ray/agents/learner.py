@@ -206,7 +206,7 @@ class MPOLearner:
             per = max(1, cfg.sample_eval_chunk_rows // states.shape[0])
             q_samples = torch.cat([
                 self.target_critic(states[None], s_cont[j:j + per], one_hot(s_disc[j:j + per], K), self.sample_dtype,
-                                   cfg.fused_elu)
+                                   fused_elu=cfg.fused_elu)
                 for j in range(0, M, per)])  # [M, N(T+1)]
             v = q_samples.mean(0).reshape(N, T + 1)
             # Retrace inputs at (s_{t+1}, a_{t+1}); where continues[t] = 0 they are unused.
@@ -256,7 +256,7 @@ class MPOLearner:
                 n_e = e_states.shape[0]
                 q_k = self.target_critic(e_states[None], tm.clamp(-1, 1).expand(K, -1, -1),
                                          one_hot(torch.arange(K, device=dev)[:, None].expand(K, n_e), K),
-                                         self.sample_dtype, cfg.fused_elu)  # [K, NT]
+                                         self.sample_dtype, fused_elu=cfg.fused_elu)  # [K, NT]
             w_d, loss_t, d = mpo.categorical_estep_exact(q_k, tl, temp[1], cfg.xi_discrete, mask)
             d_e = torch.arange(K, device=dev)[:, None].expand(K, n_e)
             loss = loss + loss_t

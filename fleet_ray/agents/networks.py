@@ -196,17 +196,15 @@ def reduced_precision_elu(x: torch.Tensor) -> torch.Tensor:
     Where it cannot compile (no C++ compiler), it logs why once and falls back to F.elu."""
     global _fused_elu
     if _fused_elu is None:
-        compiled = torch.compile(_elu_by_exp, dynamic=True)
+        _fused_elu = torch.compile(_elu_by_exp, dynamic=True)  # compiles at its first call (per device)
+    if _fused_elu is not nn.functional.elu:
         try:
-            out = compiled(x)  # compiles here
+            return _fused_elu(x)
         except Exception as err:  # any backend failure: the eager function is the same ELU
             _log.warning("torch.compile of the bf16 ELU failed (%s: %s); using F.elu, which is slower",
                          type(err).__name__, str(err).splitlines()[0] if str(err) else "")
             _fused_elu = nn.functional.elu
-            return _fused_elu(x)
-        _fused_elu = compiled
-        return out
-    return _fused_elu(x)
+    return nn.functional.elu(x)
 
 
 def after_first_layer(torso: nn.Sequential, h: torch.Tensor, hidden_dtype: torch.dtype | None,
