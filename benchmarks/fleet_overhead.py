@@ -102,7 +102,8 @@ def main() -> None:
         capacity = loop * cpus
         breakdown = {k: {"cpu_s": round(v, 3), "share": round(v / capacity, 4)} for k, v in breakdown.items()}
     print(json.dumps({
-        "benchmark": "fleet_overhead", "like": args.like, "ray_local_metrics": args.ray_metrics, "fleet_size": args.size, "routes_per_vehicle": args.routes,
+        "benchmark": "fleet_overhead", "like": args.like, "ray_local_metrics": args.ray_metrics,
+        "fleet_size": args.size, "routes_per_vehicle": args.routes,
         "route_length_s": args.route_length, "cpus": cpus,
         "loop_wall_s": round(loop, 3), "startup_s": round(s["startup_s"], 3), "busy_cpu_s": round(busy, 3),
         "overhead_share": round(1.0 - busy / (loop * cpus), 4),

@@ -1,7 +1,8 @@
 """Wall time of one MPO learner update at the paper's scale (20 x 3072, M = 30, 3 x 256), with and
 without the group-KL term, for each sample-pass variant (float32; bf16; bf16 with the compiled ELU,
-agent.fused_elu), round-robin in one process, so drifting load hits every variant alike; a per-phase profile, the dominant pass's throughput beside this machine's
-matmul peak measured in the same run, and the act() latency (p50 / p99). Prints one JSON object.
+agent.fused_elu), round-robin in one process, so drifting load hits every variant alike; a per-phase
+profile, the dominant pass's throughput beside this machine's matmul peak measured in the same run,
+and the act() latency (p50 / p99). Prints one JSON object.
 
     python benchmarks/learner_update.py                 # paper scale, 2 threads, 3 repeats, every variant
     python benchmarks/learner_update.py --num-batches 2 --batch-size 384 --repeats 1   # quick check
@@ -126,7 +127,8 @@ def main() -> None:
                                         "mean": round(float(np.mean(lat) * 1e3), 4)}
     def ratio_of(num: str, den: str) -> float | None:
         if {num, den} <= set(variants):
-            return round(variants[num]["update_s_median"]["with_group_kl"] / variants[den]["update_s_median"]["with_group_kl"], 3)
+            med = {k: variants[k]["update_s_median"]["with_group_kl"] for k in (num, den)}
+            return round(med[num] / med[den], 3)
         return None
     ratio = ratio_of("bfloat16", "float32")
     print(json.dumps({

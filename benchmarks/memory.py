@@ -6,9 +6,9 @@ inherits another's allocations:
 - vehicle: what a vehicle actor holds at paper scale (docs/DESIGN.md scales): the environment, an
   MPO learner with 3x256 networks, target networks, anchor and group policy, Adam states, and a
   replay buffer filled to its 300,000-transition capacity, with the sample pass as the fleet runs
-  it at paper scale (`auto`: bf16 where the CPU has AMX; the compiled ELU unless --elu eager), after one learner update with a paper
-  batch (3,072 transitions, M = 30; a whole update is 20 such batches one after another, so its
-  peak is one batch's);
+  it at paper scale (`auto`: bf16 where the CPU has AMX; the compiled ELU unless --elu eager), after
+  one learner update with a paper batch (3,072 transitions, M = 30; a whole update is 20 such
+  batches one after another, so its peak is one batch's);
 - coordinator: the group learner at paper scale holding 20 contributions (policy, critic and 3,072
   states each) through one group update (the per-iteration memory does not depend on the number of
   iterations, so 2 are run instead of 300);
