@@ -32,9 +32,16 @@ ENV = EnvConfig(shift_reversal_inhibit_s=0.0)
 class DownshiftLovingCritic(nn.Module):
     """Q(s, a) = 5 if the gear action is a downshift else 0 (no parameters: it never learns)."""
 
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs
+
+    def score(self, states: torch.Tensor, a_cont: torch.Tensor, a_disc_onehot: torch.Tensor,
+              hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
+        return 5.0 * a_disc_onehot[..., 0]
+
     def forward(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc_onehot: torch.Tensor,
                 hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
-        return 5.0 * a_disc_onehot[..., 0]
+        return self.score(self.encode(obs), a_cont, a_disc_onehot)
 
 
 def test_anchor_loss_is_zero_gradient_inside_and_pulls_outside():

@@ -213,9 +213,20 @@ def test_critic_scores_broadcast_states_as_the_concatenated_input():
     with torch.no_grad():
         got = net(s[None], a_c, a_d)
         x = ((s - net.obs_centre) / net.obs_half).expand(4, -1, -1)
-        want = net.q_head(net.torso(torch.cat([x, a_c, a_d, net.afterstate(x, a_d)], -1))).squeeze(-1)
+        # the afterstate block by hand (critic_with_afterstate): feature 0 is obs[0] plus an offset per
+        # action; feature 1 is obs[1] (action 0), the offset 1.0 alone (action 1), obs[2] (action 2)
+        k = a_d.argmax(-1)
+        off0 = torch.tensor([0.5, 0.0, -0.5])[k] / net.obs_half[0]
+        f1 = torch.stack([x[..., 1], torch.ones_like(x[..., 1]), x[..., 2]], -1).gather(-1, k[..., None])[..., 0]
+        after = torch.stack([x[..., 0] + off0, f1, torch.zeros_like(f1)], -1)
+        want = net.q_head(net.torso(torch.cat([x, a_c, a_d, after], -1))).squeeze(-1)
+        # a caller that encodes the states once and scores chunks of actions gets the same Q
+        enc = net.encode(s[None])
+        chunks = torch.cat([net.score(enc, a_c[j:j + 1], a_d[j:j + 1]) for j in range(4)])
     assert got.shape == (4, 7)
     assert torch.allclose(got, want, atol=1e-6)
+    assert torch.allclose(chunks, want, atol=1e-6)
+    assert (after[..., 1] == 1.0).any() and (want.std(0) > 1e-3).all()  # the actions' afterstates matter
 
 
 def test_bf16_hidden_layers_keep_float32_q_resolution():
@@ -281,6 +292,10 @@ def test_fused_bf16_elu_rounds_as_elu_does():
     assert large.sum() > 4000 and (x.float()[large] < 0).sum() > 2000
     assert torch.equal(got[large], want[large])
     assert (got.float() - want.float())[~large].abs().max() <= 1.2e-7
+    # the torso's last ELU writes float32 (after_first_layer): within exp(x) - 1's error of F.elu in float32
+    got32 = reduced_precision_elu(x, torch.float32)
+    assert got32.dtype == torch.float32
+    assert (got32 - torch.nn.functional.elu(x.float())).abs().max() <= 1.2e-7
 
 
 def test_fused_elu_only_outside_autograd_and_same_q(monkeypatch):
@@ -293,12 +308,13 @@ def test_fused_elu_only_outside_autograd_and_same_q(monkeypatch):
     a_c, a_d = torch.rand((300, 1), generator=g) * 2 - 1, networks.one_hot(torch.randint(0, 3, (300,), generator=g), 3)
     calls = []
     real = networks.reduced_precision_elu
-    monkeypatch.setattr(networks, "reduced_precision_elu", lambda x: calls.append(x.shape) or real(x))
+    monkeypatch.setattr(networks, "reduced_precision_elu",
+                        lambda x, out_dtype=None: calls.append(out_dtype) or real(x, out_dtype))
     with torch.no_grad():
         eager = net(s, a_c, a_d, torch.bfloat16)
         assert not calls  # off unless asked for (agent.fused_elu / sharing.fused_elu)
         fused = net(s, a_c, a_d, torch.bfloat16, fused_elu=True)
-    assert len(calls) == 2  # critic_with_afterstate has two ELU layers
+    assert calls == [None, torch.float32]  # two ELU layers; the last writes float32 for the Q head
     plain = net(s, a_c, a_d, torch.bfloat16, fused_elu=True)
     assert len(calls) == 2  # not under autograd
     assert (fused - eager).abs().max() < 1e-3
@@ -311,7 +327,7 @@ def test_fused_elu_falls_back_to_f_elu_where_it_cannot_compile(monkeypatch, capl
     from fleet_ray.agents import networks
 
     def broken(fn, **kw):
-        def call(x):
+        def call(x, out_dtype):
             raise RuntimeError("no C++ compiler found")
         return call
     monkeypatch.setattr(networks, "_fused_elu", None)

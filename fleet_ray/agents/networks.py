@@ -172,39 +172,41 @@ def _cpu_has_bf16() -> bool:
     return bool(flags & {"amx_bf16", "avx512_bf16"})
 
 
-def _elu_by_exp(x: torch.Tensor) -> torch.Tensor:
-    """ELU(x) = x for x > 0, exp(x) - 1 otherwise, computed in float32 and returned in x's dtype."""
+def _elu_by_exp(x: torch.Tensor, out_dtype: torch.dtype) -> torch.Tensor:
+    """ELU(x) = x for x > 0, exp(x) - 1 otherwise, computed in float32 and returned in out_dtype."""
     xf = x.float()
-    return torch.where(xf > 0, xf, torch.exp(xf) - 1.0).to(x.dtype)
+    return torch.where(xf > 0, xf, torch.exp(xf) - 1.0).to(out_dtype)
 
 
-_fused_elu: Callable[[torch.Tensor], torch.Tensor] | None = None
+_fused_elu: Callable[[torch.Tensor, torch.dtype], torch.Tensor] | None = None
 _log = logging.getLogger(__name__)
 
 
-def reduced_precision_elu(x: torch.Tensor) -> torch.Tensor:
+def reduced_precision_elu(x: torch.Tensor, out_dtype: torch.dtype | None = None) -> torch.Tensor:
     """ELU of a bf16 / fp16 tensor outside autograd (the M-sample passes with agent.fused_elu /
-    sharing.fused_elu): one fused, vectorised kernel.
+    sharing.fused_elu): one fused, vectorised kernel, its result in out_dtype (default: x's dtype; float32
+    for the torso's last ELU, whose output feeds the float32 heads: after_first_layer).
 
     Eager ELU computes expm1, which runs 4x slower than exp on a CPU (3,584 x 256 values, 2 threads:
     0.55 against 0.13 ms), and it is a third of the bf16 sample pass (docs/learner.md, "Speed").
     exp(x) - 1 in float32 has an absolute error of at most 1.2e-7, below half a bf16 step of the result
     wherever |x| > 6e-5: rounded to bf16 it equals F.elu's result there, and it is within 1.2e-7 of it
     below (tested over every bf16 value in [-20, 20]). torch.compile fuses the cast, the exp, the select
-    and the cast back into one pass over the values, compiled once per process (dynamic shapes): 3-4 CPU s
-    even with inductor's on-disk cache warm, and 50-80 MB of resident memory, which is why it is opt-in.
-    Where it cannot compile (no C++ compiler), it logs why once and falls back to F.elu."""
+    and the cast back into one pass over the values, compiled once per process and output dtype (dynamic
+    shapes): 3-4 CPU s even with inductor's on-disk cache warm, and 50-80 MB of resident memory, which is
+    why it is opt-in. Where it cannot compile (no C++ compiler), it logs why once and falls back to F.elu."""
     global _fused_elu
+    out_dtype = x.dtype if out_dtype is None else out_dtype
     if _fused_elu is None:
-        _fused_elu = torch.compile(_elu_by_exp, dynamic=True)  # compiles at its first call (per device)
+        _fused_elu = torch.compile(_elu_by_exp, dynamic=True)  # compiles at its first call (per device, dtype)
     if _fused_elu is not nn.functional.elu:
         try:
-            return _fused_elu(x)
+            return _fused_elu(x, out_dtype)
         except Exception as err:  # any backend failure: the eager function is the same ELU
             _log.warning("torch.compile of the bf16 ELU failed (%s: %s); using F.elu, which is slower",
                          type(err).__name__, str(err).splitlines()[0] if str(err) else "")
             _fused_elu = nn.functional.elu
-    return nn.functional.elu(x)
+    return nn.functional.elu(x.to(out_dtype))
 
 
 def after_first_layer(torso: nn.Sequential, h: torch.Tensor, hidden_dtype: torch.dtype | None,
@@ -213,17 +215,25 @@ def after_first_layer(torso: nn.Sequential, h: torch.Tensor, hidden_dtype: torch
 
     The first layer's LayerNorm and tanh run in float32; with hidden_dtype set, every later Linear
     multiplies in that dtype (bf16: float32 accumulation on AMX / tensor cores, weights cast per call,
-    gradients flow back to the float32 weights), and the output is cast back to float32 for the heads.
-    With fused_elu, outside autograd, the reduced-precision ELUs are one compiled kernel each
-    (reduced_precision_elu)."""
-    fuse = fused_elu and hidden_dtype is not None and not torch.is_grad_enabled()
-    for layer in torso[1:]:
-        if isinstance(layer, nn.Linear) and hidden_dtype is not None:
+    gradients flow back to the float32 weights), and the last activation takes the last product's
+    output in float32, so the heads see no rounding after it. Outside autograd the first layer's tanh
+    writes the reduced-precision input of the next product directly. With fused_elu, outside autograd, the
+    reduced-precision ELUs are one compiled kernel each (reduced_precision_elu), the last one writing
+    float32 directly."""
+    no_grad = hidden_dtype is not None and not torch.is_grad_enabled()
+    fuse = fused_elu and no_grad
+    layers = list(torso)[1:]
+    for i, layer in enumerate(layers):
+        last = i == len(layers) - 1
+        if no_grad and isinstance(layer, nn.Tanh) and not last:
+            # the next product's input cast written by the tanh itself (the same values, one pass fewer)
+            h = torch.tanh(h, out=torch.empty(h.shape, dtype=hidden_dtype, device=h.device))
+        elif isinstance(layer, nn.Linear) and hidden_dtype is not None:
             h = nn.functional.linear(h.to(hidden_dtype), layer.weight.to(hidden_dtype), layer.bias.to(hidden_dtype))
         elif fuse and isinstance(layer, nn.ELU) and layer.alpha == 1.0:
-            h = reduced_precision_elu(h)
+            h = reduced_precision_elu(h, torch.float32 if last else None)
         else:
-            h = layer(h)
+            h = layer(h.float() if last else h)
     return h.float()
 
 
@@ -292,30 +302,54 @@ class CriticNet(nn.Module):
         self.torso = mlp(int(np.prod(obs_space.shape)) + spec.n_cont + spec.n_disc + AFTERSTATE_FEATURES, list(hidden))
         self.q_head = nn.Linear(hidden[-1], 1)
 
-    def afterstate(self, x: torch.Tensor, a_disc_onehot: torch.Tensor) -> torch.Tensor:
-        """The afterstate block [..., F] from the normalised observation x and the one-hot action."""
+    def encode(self, obs: torch.Tensor) -> "CriticStates":
+        """The part of Q(s, a) that depends on the state alone, for scoring many actions at the same
+        states (`score`): the first layer's state product and the afterstate block of every discrete
+        action."""
+        x = (obs - self.obs_centre) / self.obs_half
+        first, d = self.torso[0], x.shape[-1]
         idx = self.afterstate_index  # [F, K]
         src = idx.clamp(min=0)
         per_action = torch.index_select(x, -1, src.reshape(-1)).reshape(*x.shape[:-1], *idx.shape)  # [..., F, K]
         half = torch.index_select(self.obs_half, 0, src.reshape(-1)).reshape(idx.shape)
         per_action = torch.where(idx >= 0, per_action + self.afterstate_offset / half, self.afterstate_offset)
-        return (per_action * a_disc_onehot.unsqueeze(-2)).sum(-1)
+        return CriticStates(nn.functional.linear(x, first.weight[:, :d], first.bias), per_action)
+
+    def score(self, states: "CriticStates", a_cont: torch.Tensor, a_disc_onehot: torch.Tensor,
+              hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
+        """Q [...] of actions at encoded states (`encode`); the states broadcast against the actions as in
+        `forward`. Where they have the same leading shape, the state part is added inside the action
+        product (one addmm), without a separate pass over the first layer's output."""
+        after = (states.per_action * a_disc_onehot.unsqueeze(-2)).sum(-1)  # the afterstate of the chosen action
+        act = torch.cat([a_cont, a_disc_onehot, after], dim=-1)
+        w, hs = self.torso[0].weight[:, -act.shape[-1]:], states.h
+        if hs.shape[:-1] == act.shape[:-1]:
+            h = torch.addmm(hs.reshape(-1, hs.shape[-1]), act.reshape(-1, act.shape[-1]), w.t()
+                            ).reshape(*act.shape[:-1], hs.shape[-1])
+        else:
+            h = hs + nn.functional.linear(act, w)
+        return self.q_head(after_first_layer(self.torso, h, hidden_dtype, fused_elu)).squeeze(-1)
 
     def forward(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc_onehot: torch.Tensor,
                 hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
         """Q [...]: obs [..., d] broadcasts against the actions [..., n_cont] / [..., n_disc], so M
         actions per state are scored from obs [1, S, d] without M copies of the states.
 
-        The first layer is applied as W_x x + W_a a + b (the same product as W [x, a] + b, split
-        at the state/action boundary): its state part is computed once per state, not once per
-        (state, action) pair. hidden_dtype (e.g. torch.bfloat16) runs the hidden layers after the
-        first in that dtype, with float32 accumulation in the matmuls (AMX on a Xeon, tensor
-        cores on a GPU); the first layer, its LayerNorm and the Q head stay float32, so Q keeps
-        float32 resolution (a bf16 Q near -20 would be rounded to multiples of 0.125). fused_elu: the
-        bf16 ELUs as one compiled kernel each, outside autograd (reduced_precision_elu)."""
-        x = (obs - self.obs_centre) / self.obs_half
-        after = self.afterstate(x, a_disc_onehot)
-        first, d = self.torso[0], x.shape[-1]
-        h = (nn.functional.linear(x, first.weight[:, :d], first.bias)
-             + nn.functional.linear(torch.cat([a_cont, a_disc_onehot, after], dim=-1), first.weight[:, d:]))
-        return self.q_head(after_first_layer(self.torso, h, hidden_dtype, fused_elu)).squeeze(-1)
+        The first layer is applied as W_x x + b + W_a a (the same product as W [x, a] + b, split
+        at the state/action boundary): its state part is computed once per state (`encode`), not once
+        per (state, action) pair, and a caller that scores several chunks of actions at the same states
+        encodes them once (`score`). hidden_dtype (e.g. torch.bfloat16) runs the hidden layers after
+        the first in that dtype, with float32 accumulation in the matmuls (AMX on a Xeon, tensor cores
+        on a GPU); the first layer, its LayerNorm, the last activation and the Q head stay float32, so
+        Q keeps float32 resolution (a bf16 Q near -20 would be rounded to multiples of 0.125).
+        fused_elu: the bf16 ELUs as one compiled kernel each, outside autograd (reduced_precision_elu)."""
+        return self.score(self.encode(obs), a_cont, a_disc_onehot, hidden_dtype, fused_elu)
+
+
+@dataclass
+class CriticStates:
+    """States encoded for CriticNet.score: the first layer's state part W_x x + b [..., S, H] and the
+    afterstate block of every discrete action [..., S, F, K]."""
+
+    h: torch.Tensor
+    per_action: torch.Tensor
