@@ -64,10 +64,12 @@ def group_outputs(learner: GroupPolicyLearner, states: np.ndarray):
     return mean.mean().item(), std.mean().item(), torch.softmax(logits, -1).mean(0)
 
 
-@pytest.mark.parametrize("mode,dtype", [("uniform", None), ("policy", None), ("uniform", torch.bfloat16)])
-def test_batched_agents_equal_the_per_agent_loop(mode, dtype):
+@pytest.mark.parametrize("mode,dtype,chunk_rows", [("uniform", None, 20), ("policy", None, 20), ("policy", None, 8),
+                                                   ("uniform", torch.bfloat16, 20)])
+def test_batched_agents_equal_the_per_agent_loop(mode, dtype, chunk_rows):
     """The batched pass equals a per-agent loop over ordinary modules in float32; with the critics'
-    hidden layers in bf16 (sharing.eval_dtype) Q and V stay within bf16's error of it."""
+    hidden layers in bf16 (sharing.eval_dtype) Q and V stay within bf16's error of it. chunk_rows 20: one
+    slice of 17 states, one sample per call; 8: three slices of an agent's states, each encoded once."""
     tol = 1e-5 if dtype is None else 2e-2
     hidden, n, b, m = [32, 32], 3, 17, 5
     rng = np.random.default_rng(0)
@@ -76,7 +78,7 @@ def test_batched_agents_equal_the_per_agent_loop(mode, dtype):
     states = torch.as_tensor(np.stack([c.states for c in cs]))
     got = evaluate_agents(pt, ct, stack_state_dicts([c.policy for c in cs], pt, "policy"),
                           stack_state_dicts([c.critic for c in cs], ct, "critic"), states, SPEC, mode, m,
-                          torch.Generator().manual_seed(3), chunk_rows=20, hidden_dtype=dtype)  # several chunks
+                          torch.Generator().manual_seed(3), chunk_rows=chunk_rows, hidden_dtype=dtype)  # several chunks
     # the per-agent Python loop over ordinary modules
     pols, crits = [PolicyNet(OBS, SPEC, hidden) for _ in cs], [CriticNet(OBS, SPEC, hidden) for _ in cs]
     with torch.no_grad():

@@ -88,9 +88,11 @@ class MPOLearner:
         # The starting policy pi_0 the anchor trust region is measured from (set_anchor); None = no anchor.
         self.anchor_net: PolicyNet | None = None
         self.duals = Duals(self.spec.n_cont, cfg).to(self.device)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
-        self.policy_opt = torch.optim.Adam(self.policy.parameters(), lr=cfg.actor_lr)
-        self.dual_opt = torch.optim.Adam(self.duals.parameters(), lr=cfg.dual_lr)
+        # fused Adam: one kernel over all parameters (the same update; about half the step time of the
+        # per-parameter loop for a 3 x 256 network on a CPU, docs/learner.md "Speed")
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, fused=True)
+        self.policy_opt = torch.optim.Adam(self.policy.parameters(), lr=cfg.actor_lr, fused=True)
+        self.dual_opt = torch.optim.Adam(self.duals.parameters(), lr=cfg.dual_lr, fused=True)
         self.buffer = ReplayBuffer(self.obs_dim, self.spec.n_cont, cfg.replay_capacity, seed)
         self.gen = torch.Generator(self.device).manual_seed(seed)
         self.act_rng = np.random.default_rng(seed + 1)

@@ -320,7 +320,7 @@ class CriticNet(nn.Module):
         """Q [...] of actions at encoded states (`encode`); the states broadcast against the actions as in
         `forward`. Where they have the same leading shape, the state part is added inside the action
         product (one addmm), without a separate pass over the first layer's output."""
-        after = (states.per_action * a_disc_onehot.unsqueeze(-2)).sum(-1)  # the afterstate of the chosen action
+        after = torch.einsum("...fk,...k->...f", states.per_action, a_disc_onehot)  # the chosen action's afterstate
         act = torch.cat([a_cont, a_disc_onehot, after], dim=-1)
         w, hs = self.torso[0].weight[:, -act.shape[-1]:], states.h
         if hs.shape[:-1] == act.shape[:-1]:

@@ -94,25 +94,45 @@ def sample_value_actions(spec: ActionSpec, mode: str, num_samples: int, mean: to
     return a_cont, a_disc
 
 
+class _Method(nn.Module):
+    """One method of `net` as forward, so that functional_call runs it with an agent's weights."""
+
+    def __init__(self, net: nn.Module, name: str):
+        super().__init__()
+        self.net, self.name = net, name
+
+    def forward(self, *args, **kwargs):
+        return getattr(self.net, self.name)(*args, **kwargs)
+
+
 def q_at_samples(template: nn.Module, stacked: Mapping[str, torch.Tensor], states: torch.Tensor,
                  a_cont: torch.Tensor, a_disc: torch.Tensor, n_disc: int, chunk_rows: int,
                  hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
     """Q_i(s, a_j) for the M sampled actions: states [N, B, d], actions [M, N, B, *] -> [N, B, M].
 
-    Each call scores a few samples of a slice of one agent's states, about `chunk_rows` (sample,
-    state) rows: cache-sized activations run faster on a CPU than one call over everything, and
-    memory stays bounded. The states broadcast against the samples (each agent's critic computes its
-    state part once per state, not once per sample).
+    template is a CriticNet. Each call scores a few samples of a slice of one agent's states, about
+    `chunk_rows` (sample, state) rows: cache-sized activations run faster on a CPU than one call over
+    everything, and memory stays bounded. Each slice of an agent's states is encoded once for all its
+    samples (CriticNet.encode / score: the critic's state part is computed once per state, not once per
+    sample).
     """
     m, n, b = a_disc.shape
-    ac, ad = a_cont.transpose(0, 1), a_disc.transpose(0, 1)  # [N, M, B, *]
     step = min(b, chunk_rows)  # states per call
     per = max(1, chunk_rows // step)  # samples per call
-    q = torch.cat([torch.cat([agent_q(template, stacked, states[:, None, r:r + step], ac[:, j:j + per, r:r + step],
-                                      one_hot(ad[:, j:j + per, r:r + step], n_disc), hidden_dtype, fused_elu)
-                              for r in range(0, b, step)], 2)
-                   for j in range(0, m, per)], 1)  # [N, M, B]
-    return q.transpose(1, 2)
+    encode, score = _Method(template, "encode"), _Method(template, "score")
+    q = []
+    for i in range(n):
+        weights = {f"net.{k}": v for k, v in agent_weights(stacked, i).items()}
+        slices = []
+        for r in range(0, b, step):
+            encoded = functional_call(encode, weights, (states[i, None, r:r + step],))
+            slices.append(torch.cat([functional_call(score, weights,
+                                                     (encoded, a_cont[j:j + per, i, r:r + step],
+                                                      one_hot(a_disc[j:j + per, i, r:r + step], n_disc)),
+                                                     {"hidden_dtype": hidden_dtype, "fused_elu": fused_elu})
+                                     for j in range(0, m, per)]))  # [M, step]
+        q.append(torch.cat(slices, 1))  # [M, B]
+    return torch.stack(q).transpose(1, 2)
 
 
 @dataclass

@@ -90,7 +90,7 @@ class GroupPolicyLearner:
         self._critic_template = CriticNet(obs_space, self.spec, list(hidden)).to(self.device)
         if initial_weights is not None:
             self.net.load_state_dict(dict(initial_weights))
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.group_lr)
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.group_lr, fused=True)  # docs/sharing.md
         self.generator = torch.Generator(device=self.device).manual_seed(int(seed))
         self._version = 0
         self.eval_dtype = resolve_hidden_dtype(cfg.eval_dtype, self.device)
