@@ -39,6 +39,10 @@ class DownshiftLovingCritic(nn.Module):
               hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
         return 5.0 * a_disc_onehot[..., 0]
 
+    def score_samples(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc: torch.Tensor, chunk_rows: int,
+                      hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
+        return 5.0 * (a_disc == 0).float()
+
     def forward(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc_onehot: torch.Tensor,
                 hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
         return self.score(self.encode(obs), a_cont, a_disc_onehot)

@@ -203,15 +203,10 @@ class MPOLearner:
                 s_disc = torch.zeros((M, states.shape[0]), dtype=torch.long, device=dev)
             # In chunks of samples of at most sample_eval_chunk_rows (state, action) pairs: at paper scale
             # (107,520 pairs) the activations of one pass would be ~110 MB per layer (benchmarks/memory.py).
-            # The states broadcast against the samples (the critic's state part is computed once per state);
-            # the hidden layers run in sample_eval_dtype (docs/learner.md, "Speed").
-            # The states are encoded once for all chunks (CriticNet.encode).
-            per = max(1, cfg.sample_eval_chunk_rows // states.shape[0])
-            encoded = self.target_critic.encode(states[None])
-            q_samples = torch.cat([
-                self.target_critic.score(encoded, s_cont[j:j + per], one_hot(s_disc[j:j + per], K), self.sample_dtype,
-                                         fused_elu=cfg.fused_elu)
-                for j in range(0, M, per)])  # [M, N(T+1)]
+            # The states are encoded once for all the samples (the critic's state part is computed once per
+            # state); the hidden layers run in sample_eval_dtype (docs/learner.md, "Speed").
+            q_samples = self.target_critic.score_samples(states, s_cont, s_disc, cfg.sample_eval_chunk_rows,
+                                                         self.sample_dtype, cfg.fused_elu)  # [M, N(T+1)]
             v = q_samples.mean(0).reshape(N, T + 1)
             # Retrace inputs at (s_{t+1}, a_{t+1}); where continues[t] = 0 they are unused.
             q_next = self.target_critic(obs[:, 1:], a_cont[:, 1:], one_hot(a_disc[:, 1:], K))

@@ -330,6 +330,17 @@ class CriticNet(nn.Module):
             h = hs + nn.functional.linear(act, w)
         return self.q_head(after_first_layer(self.torso, h, hidden_dtype, fused_elu)).squeeze(-1)
 
+    def score_samples(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc: torch.Tensor, chunk_rows: int,
+                      hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
+        """Q of M sampled actions per state: obs [S, d], a_cont [M, S, n_cont], a_disc [M, S] (indices)
+        -> [M, S]. The states are encoded once; the samples are scored a few at a time, at most
+        chunk_rows (sample, state) pairs per call (at least one sample): cache-sized activations run
+        faster on a CPU than one pass over everything, and memory stays bounded (docs/learner.md, "Speed")."""
+        encoded = self.encode(obs[None])
+        per = max(1, chunk_rows // obs.shape[0])
+        return torch.cat([self.score(encoded, a_cont[j:j + per], one_hot(a_disc[j:j + per], self.spec.n_disc),
+                                     hidden_dtype, fused_elu) for j in range(0, a_cont.shape[0], per)])
+
     def forward(self, obs: torch.Tensor, a_cont: torch.Tensor, a_disc_onehot: torch.Tensor,
                 hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
         """Q [...]: obs [..., d] broadcasts against the actions [..., n_cont] / [..., n_disc], so M

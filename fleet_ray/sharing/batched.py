@@ -106,32 +106,24 @@ class _Method(nn.Module):
 
 
 def q_at_samples(template: nn.Module, stacked: Mapping[str, torch.Tensor], states: torch.Tensor,
-                 a_cont: torch.Tensor, a_disc: torch.Tensor, n_disc: int, chunk_rows: int,
+                 a_cont: torch.Tensor, a_disc: torch.Tensor, chunk_rows: int,
                  hidden_dtype: torch.dtype | None = None, fused_elu: bool = False) -> torch.Tensor:
     """Q_i(s, a_j) for the M sampled actions: states [N, B, d], actions [M, N, B, *] -> [N, B, M].
 
-    template is a CriticNet. Each call scores a few samples of a slice of one agent's states, about
-    `chunk_rows` (sample, state) rows: cache-sized activations run faster on a CPU than one call over
-    everything, and memory stays bounded. Each slice of an agent's states is encoded once for all its
-    samples (CriticNet.encode / score: the critic's state part is computed once per state, not once per
-    sample).
+    template is a CriticNet. Each agent's states are scored in slices of at most `chunk_rows` states by
+    CriticNet.score_samples, with the agent's weights: each slice is encoded once for all its samples, and
+    its samples are scored about `chunk_rows` (sample, state) rows at a time.
     """
     m, n, b = a_disc.shape
-    step = min(b, chunk_rows)  # states per call
-    per = max(1, chunk_rows // step)  # samples per call
-    encode, score = _Method(template, "encode"), _Method(template, "score")
+    step = min(b, chunk_rows)  # states per slice
+    score = _Method(template, "score_samples")
     q = []
     for i in range(n):
         weights = {f"net.{k}": v for k, v in agent_weights(stacked, i).items()}
-        slices = []
-        for r in range(0, b, step):
-            encoded = functional_call(encode, weights, (states[i, None, r:r + step],))
-            slices.append(torch.cat([functional_call(score, weights,
-                                                     (encoded, a_cont[j:j + per, i, r:r + step],
-                                                      one_hot(a_disc[j:j + per, i, r:r + step], n_disc)),
-                                                     {"hidden_dtype": hidden_dtype, "fused_elu": fused_elu})
-                                     for j in range(0, m, per)]))  # [M, step]
-        q.append(torch.cat(slices, 1))  # [M, B]
+        q.append(torch.cat([functional_call(score, weights, (states[i, r:r + step], a_cont[:, i, r:r + step],
+                                                             a_disc[:, i, r:r + step], chunk_rows),
+                                            {"hidden_dtype": hidden_dtype, "fused_elu": fused_elu})
+                            for r in range(0, b, step)], 1))  # [M, B]
     return torch.stack(q).transpose(1, 2)
 
 
@@ -161,6 +153,6 @@ def evaluate_agents(policy_template: nn.Module, critic_template: nn.Module, poli
                                       one_hot(g_disc[:, r:r + step], spec.n_disc), hidden_dtype, fused_elu)
                               for r in range(0, states.shape[1], step)], 1)  # same dtype as V: Q - V has no dtype bias
         a_cont, a_disc = sample_value_actions(spec, mode, num_samples, mean, std, logits, generator)
-        v = state_value(q_at_samples(critic_template, critics, states, a_cont, a_disc, spec.n_disc, chunk_rows,
-                                     hidden_dtype, fused_elu))
+        v = state_value(q_at_samples(critic_template, critics, states, a_cont, a_disc, chunk_rows, hidden_dtype,
+                                     fused_elu))
     return AgentTargets(mean, std, logits, q_greedy, v)
