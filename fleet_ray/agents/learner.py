@@ -252,12 +252,11 @@ class MPOLearner:
             # Every gear action scored at the target policy's mean torque: no torque noise in the gear's
             # E-step, and actions the sampler rarely draws are still weighed (docs/learner.md).
             with torch.no_grad():
-                n_e = e_states.shape[0]
-                q_k = self.target_critic(e_states[None], tm.clamp(-1, 1).expand(K, -1, -1),
-                                         one_hot(torch.arange(K, device=dev)[:, None].expand(K, n_e), K),
-                                         self.sample_dtype, fused_elu=cfg.fused_elu)  # [K, NT]
+                d_e = torch.arange(K, device=dev)[:, None].expand(K, e_states.shape[0])
+                q_k = self.target_critic.score_samples(e_states, tm.clamp(-1, 1).expand(K, -1, -1), d_e,
+                                                       cfg.sample_eval_chunk_rows, self.sample_dtype,
+                                                       cfg.fused_elu)  # [K, NT]
             w_d, loss_t, d = mpo.categorical_estep_exact(q_k, tl, temp[1], cfg.xi_discrete, mask)
-            d_e = torch.arange(K, device=dev)[:, None].expand(K, n_e)
             loss = loss + loss_t
             diag.update(temperature_d=d["temperature"], kl_estep_d=d["kl_estep"])
         elif K:
