@@ -65,11 +65,12 @@ def group_outputs(learner: GroupPolicyLearner, states: np.ndarray):
 
 
 @pytest.mark.parametrize("mode,dtype,chunk_rows", [("uniform", None, 20), ("policy", None, 20), ("policy", None, 8),
-                                                   ("uniform", torch.bfloat16, 20)])
+                                                   ("policy", None, 40), ("uniform", torch.bfloat16, 20)])
 def test_batched_agents_equal_the_per_agent_loop(mode, dtype, chunk_rows):
     """The batched pass equals a per-agent loop over ordinary modules in float32; with the critics'
     hidden layers in bf16 (sharing.eval_dtype) Q and V stay within bf16's error of it. chunk_rows 20: one
-    slice of 17 states, one sample per call; 8: three slices of an agent's states, each encoded once."""
+    slice of 17 states, one sample per call; 8: three slices of an agent's states, each encoded once; 40:
+    two samples per call (the states broadcast against them)."""
     tol = 1e-5 if dtype is None else 2e-2
     hidden, n, b, m = [32, 32], 3, 17, 5
     rng = np.random.default_rng(0)

@@ -57,8 +57,9 @@ class MPOConfig:
     device: str = "cpu"
     # The M-sample target-critic pass (the dominant cost): its hidden layers in "bfloat16" (AMX / tensor
     # cores; the first layer, the last activation and the Q head stay float32), "float32", or "auto" =
-    # bfloat16 where the hardware multiplies bf16 natively, else float32. float32 here; the fleet's conf/agent/mpo.yaml sets auto
-    # (docs/learner.md, "Speed": bf16 ended lower on Pendulum-v1 in 3 of 3 seeds, not on the powertrain).
+    # bfloat16 where the hardware multiplies bf16 natively, else float32. float32 here; the fleet's
+    # conf/agent/mpo.yaml sets auto (docs/learner.md, "Speed": bf16 ended lower on Pendulum-v1 in 3 of 3
+    # seeds, not on the powertrain).
     sample_eval_dtype: str = "float32"
     # ... and runs in chunks of at most this many (state, action) pairs (peak memory; docs/learner.md).
     sample_eval_chunk_rows: int = 4096
