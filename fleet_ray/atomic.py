@@ -2,17 +2,34 @@
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import BinaryIO, Callable
+
+# What a plain open(path, "w") asks for; the kernel takes the process umask off it (0o644 under the
+# usual 022), so other users, a TensorBoard run as another user, an NFS share or a Docker host mount
+# can read the run's files. (tempfile.mkstemp asks for 0o600: private files.)
+FILE_MODE = 0o666
+
+
+def _create_beside(path: Path) -> tuple[int, Path]:
+    """A new, empty temporary file in path's folder, created with FILE_MODE (the umask applies)."""
+    for _ in range(100):
+        tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), FILE_MODE), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name beside {path} after 100 tries")
 
 
 def write_atomic(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
     """`write(f)` into a temporary file beside `path`, fsync, then rename it over `path` (a crash
-    leaves the old file or none, never half of one; the temporary file is removed on failure)."""
+    leaves the old file or none, never half of one; the temporary file is removed on failure).
+    The file gets the mode a plain open() would give it: 0o666 less the umask."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _create_beside(path)
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
