@@ -21,13 +21,25 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from fleet_ray import conf as _conf
 from fleet_ray.config import RunConfig
 from fleet_ray.validation import ConfigError
 
-# conf/ at the top of the repository, installed as the package fleet_ray.conf (pyproject.toml):
-# the same folder in an editable install, a copy inside site-packages from a wheel.
-CONF_DIR = str(Path(_conf.__file__).resolve().parent)
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def config_dir(package_dir: Path = PACKAGE_DIR) -> Path:
+    """The Hydra configs of the tree this code was imported from: `fleet_ray/conf/` inside an
+    installed package (a wheel puts the repository's conf/ there, pyproject.toml), else `conf/`
+    beside the package (a checkout, an editable install, a `ray job submit --working-dir` upload).
+    Never looked up by import: another copy of fleet_ray on sys.path cannot lend its configs."""
+    for candidate in (package_dir / "conf", package_dir.parent / "conf"):
+        if (candidate / "config.yaml").is_file():
+            return candidate
+    raise RuntimeError(f"fleet_ray at {package_dir}: no Hydra configs found; expected {package_dir / 'conf'} "
+                       f"(an installed wheel) or {package_dir.parent / 'conf'} (a checkout) with a config.yaml")
+
+
+CONF_DIR = str(config_dir())
 SCHEMA_NAME = "run_schema"
 
 ConfigStore.instance().store(name=SCHEMA_NAME, node=RunConfig)
