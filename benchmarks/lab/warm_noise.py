@@ -1,8 +1,10 @@
 """Is the warm critic's gear-gap spread optimisation noise or data? Same clone (seed 2), same rollouts,
-critic init / minibatch seeds 0..2; gaps on the hold-out states as in start_probe.py."""
+critic init / minibatch seeds 0..2; gaps on the hold-out states as in start_probe.py.
+Throwaway of round 9 (docs/labbook/2026-12-16-round9-ensemble-start.md): python benchmarks/lab/warm_noise.py
+[hydra overrides] [steps=N]; prints to stdout."""
 import sys, json
 import numpy as np, torch
-sys.path.insert(0, "benchmarks")
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1]))  # benchmarks/
 from hydra import compose, initialize_config_dir
 from fleet_ray.train import CONF_DIR, to_run_config
 from fleet_ray.fleet.run import initial_policy
