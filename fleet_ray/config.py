@@ -5,9 +5,12 @@ passes typed objects down; nothing below it reads a DictConfig.
 """
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import re
+import typing
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Any, Mapping, Optional
 
 from fleet_ray.agents.config import MPOConfig
 from fleet_ray.env.config import EnvConfig, RewardWeights
@@ -19,7 +22,7 @@ from fleet_ray.validation import ConfigError, require, require_positive
 
 __all__ = [
     "SCHEMES", "SCENARIOS", "ConfigError", "EnvConfig", "RewardWeights", "ScenarioConfig", "MPOConfig",
-    "SharingConfig", "FleetConfig", "RayConfig", "RunConfig",
+    "SharingConfig", "FleetConfig", "RayConfig", "RunConfig", "schema_paths", "unknown_key", "check_known_keys",
 ]
 
 
@@ -132,3 +135,66 @@ class RunConfig:
         require(self.bc_steps >= 1, "bc_steps", self.bc_steps, "an integer >= 1")
         require(self.bc_epochs >= 1, "bc_epochs", self.bc_epochs, "an integer >= 1")
         require(self.bc_seed is None or self.bc_seed >= 0, "bc_seed", self.bc_seed, "an integer >= 0 (or null: the run seed)")
+
+
+# ----- keys the schema knows --------------------------------------------------------------------
+# Hydra refuses `fleet.sizee=3` with its own message (exit 1) but lets `+fleet.sizee=3` add the key,
+# and OmegaConf.to_object then drops it: the typo would run ignored. Every key is checked here
+# against the dataclasses, whichever way it came in (fleet_ray/train.py checks the command line
+# before Hydra composes, and to_run_config the composed tree).
+
+def _children(cls: Any) -> dict[str, Any]:
+    """name -> the dataclass below it (its own keys are checked) or None (a leaf: a value, list or dict)."""
+    hints = typing.get_type_hints(cls)
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if typing.get_origin(hint) is typing.Union and len(args) == 1:  # Optional[X]
+            hint = args[0]
+        out[f.name] = hint if dataclasses.is_dataclass(hint) else None
+    return out
+
+
+def schema_paths(cls: Any = None, prefix: str = "") -> list[str]:
+    """Every dotted key of the schema (RunConfig by default), nodes and leaves."""
+    out = []
+    for name, sub in _children(RunConfig if cls is None else cls).items():
+        out.append(prefix + name)
+        if sub is not None:
+            out += schema_paths(sub, f"{prefix}{name}.")
+    return out
+
+
+def unknown_key(path: str, cls: Any = None) -> Optional[str]:
+    """The first prefix of dotted `path` that the schema does not know (None: all of it is known).
+    Below a leaf (a list or dict value) nothing is checked: OmegaConf types those."""
+    node, parts = RunConfig if cls is None else cls, path.split(".")
+    for i, part in enumerate(parts):
+        children = _children(node)
+        if part not in children:
+            return ".".join(parts[:i + 1])
+        node = children[part]
+        if node is None:
+            return None
+    return None
+
+
+def unknown_key_error(key: str, source: str = "") -> ConfigError:
+    """One line: the unknown key, where it came from, and the nearest key the schema has (difflib)."""
+    nearest = difflib.get_close_matches(key, schema_paths(), n=1, cutoff=0.0)
+    where = f" (from {source})" if source else ""
+    return ConfigError(f"unknown key {key}{where}: expected a key of the schema fleet_ray.config.RunConfig; "
+                       f"the nearest one is {nearest[0]}")
+
+
+def check_known_keys(tree: Mapping[str, Any], cls: Any = None, prefix: str = "") -> None:
+    """ConfigError naming the first key of the nested mapping `tree` (a composed config as plain
+    dicts) that the schema does not know."""
+    children = _children(RunConfig if cls is None else cls)
+    for name, value in tree.items():
+        key = f"{prefix}{name}"
+        if name not in children:
+            raise unknown_key_error(key)
+        if children[name] is not None and isinstance(value, Mapping):
+            check_known_keys(value, children[name], f"{key}.")

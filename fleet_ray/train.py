@@ -1,9 +1,11 @@
 """The entry point: `fleet-ray-train [overrides]` / `python -m fleet_ray.train [overrides]`.
 
 Hydra composes `conf/config.yaml` against the typed schema `RunConfig` (registered in the
-ConfigStore, so a misspelt key or a wrong type fails at start-up naming the key); the
-DictConfig becomes a RunConfig here, at the top, and only typed objects go further down.
-The run folder is Hydra's output folder (one per job under multirun).
+ConfigStore, so a wrong type fails at start-up naming the key); the DictConfig becomes a
+RunConfig here, at the top, and only typed objects go further down. A key the schema does not
+know is refused here, with exit status 2 and the nearest known key, both on the command line
+(before Hydra composes: `fleet.sizee=3`, `+fleet.sizee=3`, `++...`, `~...`) and in the composed
+tree. The run folder is Hydra's output folder (one per job under multirun).
 
     fleet-ray-train                                   # short shared-learning run, local Ray
     fleet-ray-train preset=smoke scenario=s3_adaptation
@@ -11,17 +13,19 @@ The run folder is Hydra's output folder (one per job under multirun).
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import shutil
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import hydra
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from fleet_ray.config import RunConfig
+from fleet_ray.config import RunConfig, check_known_keys, unknown_key, unknown_key_error
 from fleet_ray.validation import ConfigError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -46,7 +50,10 @@ ConfigStore.instance().store(name=SCHEMA_NAME, node=RunConfig)
 
 
 def to_run_config(cfg: DictConfig) -> RunConfig:
-    """The composed DictConfig as typed dataclasses; their __post_init__ validate every value."""
+    """The composed DictConfig as typed dataclasses; their __post_init__ validate every value. A key
+    the schema does not know (added with `+`, which Hydra allows and to_object would drop) is a
+    ConfigError naming it and the nearest known key."""
+    check_known_keys(OmegaConf.to_container(cfg, resolve=False))
     run_cfg = OmegaConf.to_object(cfg)  # ConfigError from a __post_init__ propagates as is
     if not isinstance(run_cfg, RunConfig):
         raise ConfigError(f"config={type(run_cfg).__name__}: expected a RunConfig (is `{SCHEMA_NAME}` in the "
@@ -61,8 +68,43 @@ def _fleet_run() -> Any:
     return run
 
 
+def check_override_keys(argv: Sequence[str]) -> None:
+    """ConfigError for the first command-line override whose key the schema does not know, before
+    Hydra composes: Hydra itself refuses `fleet.sizee=3` with its own message and exit status 1, and
+    lets `+fleet.sizee=3` through. Config group choices (`preset=smoke`, `fleet=default`, any folder
+    of the config search path), `hydra.*` and anything Hydra cannot parse are left to Hydra."""
+    from hydra._internal.utils import get_args_parser
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            args, _ = get_args_parser().parse_known_args(list(argv))
+        overrides = OverridesParser.create().parse_overrides(args.overrides)
+    except (SystemExit, Exception):  # a bad flag or override: Hydra reports it in its own words
+        return
+    search = [Path(CONF_DIR)] + [Path(d) for d in (args.config_dir, args.config_path) if d]
+    for o in overrides:
+        key = o.key_or_group
+        if key == "hydra" or key.startswith(("hydra.", "hydra/")) or o.package is not None or "/" in key:
+            continue
+        if any((d / key).is_dir() for d in search):  # a config group choice
+            continue
+        if unknown_key(key) is not None:
+            raise unknown_key_error(key, o.input_line)
+
+
+def main(argv: Sequence[str] | None = None) -> Any:
+    """`fleet-ray-train [overrides]`: refuse unknown keys on the command line, then Hydra's main."""
+    try:
+        check_override_keys(sys.argv[1:] if argv is None else argv)
+    except ConfigError as exc:
+        print(f"fleet-ray-train: invalid configuration: {exc}", file=sys.stderr)
+        sys.exit(2)
+    return hydra_main()
+
+
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
-def main(cfg: DictConfig) -> dict:
+def hydra_main(cfg: DictConfig) -> dict:
     """Train one fleet per Hydra job; returns (and the fleet writes) the run's summary."""
     try:
         run_cfg = to_run_config(cfg)

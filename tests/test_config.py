@@ -151,6 +151,37 @@ def test_bad_override_exits_nonzero_naming_it_and_writes_no_outputs(tmp_path, ov
         assert (run_dir / "train.log").stat().st_size == 0
 
 
+@pytest.mark.parametrize("override", ["fleet.sizee=3", "+fleet.sizee=3", "++fleet.sizee=3"])
+def test_an_unknown_key_exits_2_naming_it_and_the_nearest_key_and_writes_nothing(tmp_path, override):
+    """Issue 31, item 3: Hydra refused `fleet.sizee=3` with exit 1 and its hint `+fleet.sizee=3` ran
+    with the typo ignored; both, and `++`, are one line and exit status 2, before any folder exists."""
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "fleet_ray.train", override, f"hydra.run.dir={run_dir}"],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                          env=dict(os.environ, HYDRA_FULL_ERROR="0"))
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.splitlines() == [
+        f"fleet-ray-train: invalid configuration: unknown key fleet.sizee (from {override}): expected a key of "
+        "the schema fleet_ray.config.RunConfig; the nearest one is fleet.size"]
+    assert not run_dir.exists() and proc.stdout == ""
+
+
+def test_unknown_keys_are_refused_however_they_were_added():
+    with pytest.raises(ConfigError, match=r"unknown key agent\.hiden_sizes .*nearest one is agent\.hidden_sizes"):
+        train.check_override_keys(["-m", "preset=smoke", "agent.hiden_sizes=[8]", "seed=0,1"])
+    with pytest.raises(ConfigError, match=r"unknown key flet\.size \(from ~flet\.size\).*nearest one is fleet\.size"):
+        train.check_override_keys(["~flet.size"])
+    with pytest.raises(ConfigError, match=r"unknown key sed .*nearest one is seed"):
+        train.check_override_keys(["+sed=3"])
+    # in the composed tree too (the compose API, benchmarks): `+` adds the key, to_run_config refuses it
+    with pytest.raises(ConfigError, match=r"unknown key env\.reward\.fuel: .*nearest one is env\.reward\.fuel_rate"):
+        _compose("+env.reward.fuel=2.0")
+    # group choices, known keys, Hydra's own keys and list values pass
+    train.check_override_keys(["--cfg", "job", "preset=smoke", "fleet=default", "algo=individual", "fleet.size=3",
+                               "+bc_seed=1", "env.reward.fuel_rate=2", "fleet.join=[0,1]", "hydra.run.dir=x",
+                               "hydra/job_logging=disabled"])
+
+
 def test_the_fleet_runs_the_sample_pass_at_auto_and_the_library_stays_float32():
     """conf/agent/mpo.yaml picks bf16 where the hardware has it; MPOConfig's own default stays float32
     (docs/learner.md, "Speed": bf16 ended lower on Pendulum-v1 in 3 of 3 seeds)."""
