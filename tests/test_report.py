@@ -156,6 +156,11 @@ def test_sharing_activity_on_hand_made_updates():
     assert row["zeta_ess_median"] == pytest.approx(0.2)
     older = pd.DataFrame(rows).drop(columns="zeta_ess_fraction")  # runs from before the column: NaN, not an error
     assert np.isnan(sharing_activity(older).iloc[0]["zeta_ess_median"])
+    assert np.isnan(row["share_steps_active"]) and np.isnan(row["group_pull_median"])  # no such columns here
+    newer = pd.DataFrame([dict(r, group_active=a, group_pull=p) for r, (a, p) in zip(
+        rows, ((0.0, 0.0), (0.5, 0.2), (0.0, 0.0), (0.25, 0.1), (NAN, NAN), (NAN, NAN)))])
+    row = sharing_activity(newer).iloc[0]
+    assert row["share_steps_active"] == pytest.approx(0.1875) and row["group_pull_median"] == pytest.approx(0.05)
 
 
 def test_stats_component_shares_sum_to_100():
@@ -199,19 +204,30 @@ def test_report_skips_update_cost_without_group_updates(tmp_path):
 
 
 def test_report_has_the_claims_table_and_the_shipped_reference(tmp_path):
+    """Issue 31, item 4: the runs table carries the shipped controller's and the tuned table's rows
+    (summary.json "shipped" / "tuned") under each scenario's runs."""
     run = write_synthetic_run(tmp_path / "a", "shared", 2, 0)
     summary = json.loads((run / "summary.json").read_text())
-    shipped = {"reward_per_step": -0.286, "mpg": 6.89, "accel_rmse": 0.091, "shifts_per_km": 2.63}
-    (run / "summary.json").write_text(json.dumps(summary | {"shipped": shipped}))
+    shipped = {"reward_per_step": -0.286, "mpg": 6.89, "accel_rmse": 0.091, "shifts_per_km": 2.63, "collisions": 0}
+    tuned = {"reward_per_step": -0.268, "mpg": 7.53, "accel_rmse": 0.096, "shifts_per_km": 3.17, "collisions": 0}
+    (run / "summary.json").write_text(json.dumps(summary | {"shipped": shipped, "tuned": tuned}))
     write_synthetic_run(tmp_path / "b", "individual", 2, 0, scenario="s1_diverse")  # no "shipped": a note
     write_report([tmp_path], tmp_path / "out")
     text = (tmp_path / "out" / "summary.md").read_text()
     assert "## Claims (paper Section 5)" in text and "not run" in text
-    assert "| s2_suburban | -0.286 | 6.89 |" in text
+    runs = text.split("## Runs")[1].split("\n## ")[0].splitlines()
+    rows = [r for r in runs if r.startswith("| ") and "run |" not in r]
+    assert [r.split(" | ")[0:3] for r in rows] == [["| b", "s1_diverse", "individual"], ["| a", "s2_suburban", "shared"],
+                                                   ["| shipped controller", "s2_suburban", "(reference)"],
+                                                   ["| tuned table", "s2_suburban", "(reference)"]]
+    assert "| (reference) |  |  |  | -0.286 | 6.89 | 0.091 | 2.63 | 0 |" in rows[2]
+    assert "| -0.268 | 7.53 | 0.096 | 3.17 | 0 |" in rows[3]
     assert "no shipped-controller reference line for s1_diverse" in text
     claims = pd.read_csv(tmp_path / "out" / "claims.csv")
     assert {"claim", "paper", "ours", "test", "p", "verdict"} <= set(claims.columns)
-    assert load_runs([tmp_path]).shipped.set_index("scenario").loc["s2_suburban", "mpg"] == pytest.approx(6.89)
+    loaded = load_runs([tmp_path])
+    assert loaded.shipped.set_index("scenario").loc["s2_suburban", "mpg"] == pytest.approx(6.89)
+    assert loaded.tuned.set_index("scenario").loc["s2_suburban", "mpg"] == pytest.approx(7.53)
 
 
 def test_a_variant_is_its_own_scheme_in_the_report(tmp_path):

@@ -19,19 +19,25 @@ from fleet_ray.logging.writers import (FLEET_METRICS, METRIC_COLUMNS, TIMING_COL
                                        TensorBoardLogger, flat_hparams)
 
 _NAN = float("nan")
+REFERENCE_CONTROLLERS = ("shipped", "tuned")  # fleet_ray.fleet.run.reference_figures
 
 
 class RunOutputs:
-    def __init__(self, cfg: RunConfig, run_dir: Path, run_id: str | None = None):
+    def __init__(self, cfg: RunConfig, run_dir: Path, run_id: str | None = None,
+                 reference: Mapping[str, Any] | None = None):
+        """`reference`: fleet_ray.fleet.run.reference_figures (the shipped and tuned controllers on the
+        evaluation route), shown beside the fleet in TensorBoard, summary.json and the table."""
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.run_id = run_id or self.run_dir.name
+        self.reference = dict(reference or {})
         self.t0 = time.time()
         self.metrics = ParquetTable(self.run_dir / "metrics.parquet", METRIC_COLUMNS,
                                     ParquetTable.read_rows(self.run_dir / "metrics.parquet") if cfg.resume else ())
         self.timings = ParquetTable(self.run_dir / "timings.parquet", TIMING_COLUMNS,
                                     ParquetTable.read_rows(self.run_dir / "timings.parquet") if cfg.resume else ())
-        self.tb = TensorBoardLogger(self.run_dir / "tb", cfg.fleet.size)
+        self.tb = TensorBoardLogger(self.run_dir / "tb", cfg.fleet.size,
+                                    {k: v for k, v in self.reference.items() if k in REFERENCE_CONTROLLERS})
         self.busy_cpu_s = 0.0  # simulation + learning + distillation CPU time, all processes
         self.bytes_moved = 0
         self._learner_index: dict[int, int] = {}
@@ -69,7 +75,8 @@ class RunOutputs:
                 # how strongly the group term acted (issue "The paper's study": is sharing doing anything?)
                 policy_loss=float(seg.learner.get("policy_loss", _NAN)), loss_group=float(seg.learner.get("loss_group", _NAN)),
                 kl_group_c=float(seg.learner.get("kl_group_c", _NAN)), kl_group_d=float(seg.learner.get("kl_group_d", _NAN)),
-                zeta_ess_fraction=_NAN))
+                group_active=float(seg.learner.get("group_active", _NAN)),
+                group_pull=float(seg.learner.get("group_pull", _NAN)), zeta_ess_fraction=_NAN))
         if timing_rows:
             self.timings.append(timing_rows)
 
@@ -88,7 +95,7 @@ class RunOutputs:
             t_backward_s=diag.get("t_backward_s", _NAN), t_optimizer_step_s=diag.get("t_optimizer_step_s", _NAN),
             bytes_received=int(diag.get("bytes_received", 0)), bytes_sent=int(diag.get("bytes_sent", 0)),
             wall_clock_s=diag.get("wall_clock_s", time.time()),
-            policy_loss=_NAN, loss_group=_NAN, kl_group_c=_NAN, kl_group_d=_NAN,
+            policy_loss=_NAN, loss_group=_NAN, kl_group_c=_NAN, kl_group_d=_NAN, group_active=_NAN, group_pull=_NAN,
             zeta_ess_fraction=float(diag.get("zeta_ess_fraction", _NAN)))])
 
     def finish(self, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -108,18 +115,38 @@ class RunOutputs:
             "run_id": self.run_id, "scheme": self.cfg.algo, "scenario": self.cfg.scenario.name,
             "fleet_size": self.cfg.fleet.size, "seed": self.cfg.seed, "num_routes": self.cfg.fleet.num_routes,
             "wall_time_s": wall, "final": final, "rows": len(self.metrics.rows),
+            "final_collisions": sorted(int(v) for v, r in last.items() if int(r["collisions"]) > 0),
             "busy_cpu_s": self.busy_cpu_s, "bytes_moved": self.bytes_moved,
+            **{k: v for k, v in self.reference.items() if k in REFERENCE_CONTROLLERS + ("eval_route",)},
         }
         summary.update(extra or {})
         write_text_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2, sort_keys=True))
         return summary
 
 
+TABLE_METRICS = FLEET_METRICS + ("collisions",)
+
+
 def summary_table(summary: Mapping[str, Any]) -> str:
-    """The end-of-run table printed to the terminal."""
+    """The end-of-run table printed to the terminal: the fleet's last evaluation (mean, min, max over
+    the vehicles) with the shipped controller and the tuned table on the same evaluation route
+    beneath it, and one line when a final evaluation ended in a collision."""
+    route = summary.get("eval_route") or {}
+    where = (f" on {route['name']} ({route['duration_s']:,.0f} s, {route['steps']:,} steps)"
+             if {"name", "duration_s", "steps"} <= set(route) else "")
     lines = [f"fleet_ray run {summary['run_id']}: scheme={summary['scheme']} scenario={summary['scenario']} "
              f"N={summary['fleet_size']} routes={summary['num_routes']} wall={summary['wall_time_s']:.1f}s",
-             f"{'metric (last evaluation)':<26}{'mean':>12}{'min':>12}{'max':>12}"]
-    for k, v in summary["final"].items():
-        lines.append(f"{k:<26}{v['mean']:>12.4f}{v['min']:>12.4f}{v['max']:>12.4f}")
+             f"last evaluation{where}",
+             f"{'':<22}" + "".join(f"{k:>16}" for k in TABLE_METRICS)]
+    final = summary["final"]
+    for stat in ("mean", "min", "max"):
+        lines.append(f"{'fleet ' + stat:<22}" + "".join(f"{final[k][stat]:>16.4f}" for k in TABLE_METRICS))
+    for name, label in (("shipped", "shipped controller"), ("tuned", "tuned table")):
+        if isinstance(summary.get(name), Mapping):
+            lines.append(f"{label:<22}" + "".join(f"{float(summary[name].get(k, _NAN)):>16.4f}" for k in TABLE_METRICS))
+    collided = list(summary.get("final_collisions", []))
+    if collided:
+        lines.append(f"warning: the final evaluation of {len(collided)} of {summary['fleet_size']} vehicles ended in "
+                     f"a collision with the lead vehicle (vehicles {', '.join(map(str, collided))}): their figures "
+                     "cover the route only up to it")
     return "\n".join(lines)

@@ -1,6 +1,7 @@
 """`run(cfg, run_dir)`: one fleet run from a typed RunConfig to a finished run folder."""
 from __future__ import annotations
 
+import json
 import logging
 import os
 import signal
@@ -14,10 +15,11 @@ from tqdm import tqdm
 from fleet_ray.agents.bc import StartingPoint, clone_oem_policy
 from fleet_ray.config import RunConfig
 from fleet_ray.env import OEMController, PowertrainEnv, evaluate
-from fleet_ray.env.oem import SHIPPED
+from fleet_ray.atomic import write_text_atomic
+from fleet_ray.env.oem import SHIPPED, tuned_calibration
 from fleet_ray.fleet.checkpoint import CheckpointDir
 from fleet_ray.fleet.coordinator import Coordinator
-from fleet_ray.fleet.outputs import RunOutputs, summary_table
+from fleet_ray.fleet.outputs import REFERENCE_CONTROLLERS, RunOutputs, summary_table
 from fleet_ray.fleet.serial import run_serial
 from fleet_ray.fleet.vehicle import Vehicle
 from fleet_ray.routes import build_scenario
@@ -61,6 +63,39 @@ def initial_policy(cfg: RunConfig) -> StartingPoint:
                             epochs=cfg.bc_epochs)
 
 
+REFERENCE_FILE = "reference.json"
+
+
+def reference_figures(cfg: RunConfig, route, run_dir: Path) -> dict[str, Any]:
+    """The rule-based controllers on the run's evaluation route, one deterministic evaluation each:
+    `shipped` (the calibration every clone starts from) and `tuned` (the grid-searched table, the
+    headroom anchor), with the route's name, duration and steps. Computed when a run starts and
+    written to reference.json; a resumed run reads them back instead of evaluating again, so both
+    parts of a run are compared with the same figures (and a resume on another evaluation route
+    is refused)."""
+    path = Path(run_dir) / REFERENCE_FILE
+    route_info = {"name": route.name, "duration_s": float(route.duration_s),
+                  "steps": int(round(route.duration_s / cfg.env.dt))}  # as PowertrainEnv steps it
+    if cfg.resume and path.exists():
+        try:
+            stored = json.loads(path.read_text())
+            ok = isinstance(stored, dict) and all(isinstance(stored.get(k), dict) for k in REFERENCE_CONTROLLERS)
+        except (OSError, ValueError):
+            ok = False
+        if not ok:
+            raise ConfigError(f"{path}: unreadable; expected the JSON the run wrote when it started (remove it to "
+                              "evaluate the reference controllers again)")
+        if stored.get("eval_route", {}).get("name") != route.name:
+            raise ConfigError(f"eval_route={route.name!r}: expected the route this run started on, "
+                              f"{stored.get('eval_route', {}).get('name')!r} ({path}); resume with the run's scenario")
+        return stored
+    figures: dict[str, Any] = {"eval_route": route_info}
+    for name, calibration in (("shipped", SHIPPED), ("tuned", tuned_calibration())):
+        figures[name] = {k: float(v) for k, v in evaluate(OEMController(cfg.env, calibration), route, cfg.env).items()}
+    write_text_atomic(path, json.dumps(figures, indent=2, sort_keys=True))
+    return figures
+
+
 def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
     """Train the fleet per cfg (serial, local Ray or cluster); write the run folder; return the summary."""
     run_dir = Path(run_dir)
@@ -77,11 +112,11 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
     init, bc_report = start.policy, start.report
     probe = PowertrainEnv(scenario.eval_route, cfg.env, randomize=False)
     spaces = (probe.observation_space, probe.action_space)
-    # The controller every vehicle's clone starts from, on the same evaluation route: the report's
-    # reference line (one deterministic episode, about a second).
-    shipped = {k: float(v) for k, v in evaluate(OEMController(cfg.env, SHIPPED), scenario.eval_route, cfg.env).items()}
+    # The controller every vehicle's clone starts from and the tuned table, on the same evaluation
+    # route: the rows beside the fleet's in the end-of-run table, the report and TensorBoard.
+    reference = reference_figures(cfg, scenario.eval_route, run_dir)
 
-    outputs = RunOutputs(cfg, run_dir)
+    outputs = RunOutputs(cfg, run_dir, reference=reference)
     done, last_rows = _routes_done(run_dir, cfg.fleet.size)
     outputs.keep_routes(done)
     have = {(r["vehicle"], r["route_idx"]) for r in outputs.metrics.rows}
@@ -128,7 +163,7 @@ def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
         bar.close()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
-    summary = outputs.finish({**ray_stats, "interrupted": interrupted is not None, "shipped": shipped,
+    summary = outputs.finish({**ray_stats, "interrupted": interrupted is not None,
                               "bc": {k: v for k, v in bc_report.items() if isinstance(v, (int, float, str))}})
     if interrupted is not None:
         log.warning("run interrupted after %d of %d routes; continue it with resume=true", summary["rows"], total)

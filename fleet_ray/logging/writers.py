@@ -38,6 +38,9 @@ TIMING_COLUMNS: dict[str, pa.DataType] = {
     # learner updates: the MPO policy loss and the group term of Eq. (agent) (mean over the update's
     # batches; NaN for other kinds, and loss_group NaN without a group policy)
     "policy_loss": pa.float64(), "loss_group": pa.float64(), "kl_group_c": pa.float64(), "kl_group_d": pa.float64(),
+    # ... the share of the update's policy steps where the group term was non-zero, and its pull: the norm
+    # of its gradient at the policy's outputs over the M-step's (fleet_ray.agents.learner.group_pull)
+    "group_active": pa.float64(), "group_pull": pa.float64(),
     # group updates: the advantage weights' effective sample size as a fraction of the pooled states
     # (docs/sharing.md, "Advantage weights: measured"); NaN for other kinds
     "zeta_ess_fraction": pa.float64(),
@@ -83,14 +86,23 @@ class ParquetTable:
 
 
 class TensorBoardLogger:
-    """Per-vehicle scalars and fleet mean/min/max once every vehicle has reported a route."""
+    """Per-vehicle scalars and fleet mean/min/max once every vehicle has reported a route; with
+    `reference` ({"shipped": metrics, "tuned": metrics}) those controllers' figures on the same
+    evaluation route as `reference/<name>/<metric>` at every route the fleet's are written (a flat
+    line beside them), and a Custom Scalars chart per metric with the fleet and the references."""
 
-    def __init__(self, log_dir: Path, fleet_size: int):
+    def __init__(self, log_dir: Path, fleet_size: int, reference: Mapping[str, Mapping[str, float]] | None = None):
         from torch.utils.tensorboard import SummaryWriter  # heavy import, driver only
 
         self.writer = SummaryWriter(log_dir=str(log_dir))
         self.fleet_size = fleet_size
+        self.reference = {name: dict(figures) for name, figures in (reference or {}).items()}
         self._by_route: dict[int, dict[int, Mapping[str, float]]] = {}
+        if self.reference:
+            self.writer.add_custom_scalars({"fleet vs reference": {
+                k: ["Multiline", [f"fleet/{k}_mean", f"fleet/{k}_min", f"fleet/{k}_max",
+                                  *(f"reference/{name}/{k}" for name in self.reference)]]
+                for k in FLEET_METRICS}})
 
     def vehicle_route(self, row: Mapping[str, Any]) -> None:
         v, r = int(row["vehicle"]), int(row["route_idx"])
@@ -110,6 +122,8 @@ class TensorBoardLogger:
                 self.scalar(f"fleet/{k}_mean", sum(vals) / len(vals), r)
                 self.scalar(f"fleet/{k}_min", min(vals), r)
                 self.scalar(f"fleet/{k}_max", max(vals), r)
+                for name, figures in self.reference.items():
+                    self.scalar(f"reference/{name}/{k}", figures.get(k), r)
             del self._by_route[r]
 
     def scalars(self, prefix: str, values: Mapping[str, Any], step: int) -> None:

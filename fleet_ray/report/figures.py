@@ -36,10 +36,11 @@ def _save(fig, path: Path) -> Path:
 
 
 def plot_learning_curves(metrics: pd.DataFrame, title: str, path: Path,
-                         reference: dict[str, float] | None = None) -> Path:
+                         reference: dict[str, float] | None = None, tuned: dict[str, float] | None = None) -> Path:
     """fig:scenario1results / scenario3results: per scheme (column) and metric (row), the fleet mean
     after each training route with the min-max band of the vehicles; `reference` (the shipped
-    controller's figures on the same evaluation route) as a dashed line on every panel."""
+    controller's figures on the same evaluation route) as a dashed line on every panel, `tuned`
+    (the tuned table's) as a dotted one."""
     schemes = scheme_order(metrics["scheme"])
     fig, axes = plt.subplots(len(CURVE_METRICS), len(schemes), figsize=(max(6.0, 3.6 * len(schemes)), 9),
                              squeeze=False, sharex=True, sharey="row")
@@ -53,6 +54,8 @@ def plot_learning_curves(metrics: pd.DataFrame, title: str, path: Path,
             ax.fill_between(x, c["min"], c["max"], alpha=0.3, label="vehicle min-max")
             if reference and metric in reference:
                 ax.axhline(reference[metric], color="k", ls="--", lw=1, label="shipped controller")
+            if tuned and metric in tuned:
+                ax.axhline(tuned[metric], color="k", ls=":", lw=1, label="tuned table")
             ax.grid(alpha=0.3)
             ax.xaxis.set_major_locator(MaxNLocator(integer=True))
             if row == 0:

@@ -27,8 +27,10 @@ class RunTables:
     timings: pd.DataFrame  # may be empty
     run_dirs: list[Path]
     # The shipped controller on each scenario's evaluation route (summary.json "shipped"; runs made
-    # before it was recorded have none): one row per scenario, the metrics as columns.
+    # before it was recorded have none): one row per scenario, the metrics as columns. `tuned`: the
+    # tuned table on the same route (summary.json "tuned"), alike.
     shipped: pd.DataFrame = field(default_factory=pd.DataFrame)
+    tuned: pd.DataFrame = field(default_factory=pd.DataFrame)
 
 
 def find_run_dirs(paths: Iterable[str | Path]) -> list[Path]:
@@ -57,7 +59,8 @@ def load_runs(paths: Iterable[str | Path]) -> RunTables:
     """Read metrics.parquet (and timings.parquet where present) of every run below `paths`."""
     run_dirs = find_run_dirs(paths)
     root = run_dirs[0].parent if len(run_dirs) == 1 else Path(os.path.commonpath(run_dirs))
-    metrics, timings, shipped = [], [], {}
+    metrics, timings = [], []
+    references: dict[str, dict[str, dict[str, float]]] = {"shipped": {}, "tuned": {}}
     for d in run_dirs:
         name = str(d.relative_to(root)) if d != root else d.name
         m = _read(d / METRICS_FILE, REQUIRED_METRIC_COLUMNS)
@@ -67,9 +70,10 @@ def load_runs(paths: Iterable[str | Path]) -> RunTables:
             variant = m["variant"].fillna("").astype(str)
             m = m.assign(scheme=m["scheme"].where(variant == "", m["scheme"] + "/" + variant))
         metrics.append(m.assign(run=name))
-        ref = _shipped(d / "summary.json")
-        if ref:
-            shipped.setdefault(str(m.iloc[0]["scenario"]), ref)
+        for name, found in references.items():
+            ref = _reference(d / "summary.json", name)
+            if ref:
+                found.setdefault(str(m.iloc[0]["scenario"]), ref)
         if (d / TIMINGS_FILE).exists():
             t = _read(d / TIMINGS_FILE, REQUIRED_TIMING_COLUMNS)
             first = m.iloc[0]
@@ -80,14 +84,16 @@ def load_runs(paths: Iterable[str | Path]) -> RunTables:
                           f"every {METRICS_FILE} found is empty")
     timing_df = pd.concat(timings, ignore_index=True) if timings else pd.DataFrame(
         columns=list(REQUIRED_TIMING_COLUMNS) + ["run", "scheme", "scenario", "fleet_size", "seed"])
-    shipped_df = pd.DataFrame([{"scenario": k, **v} for k, v in sorted(shipped.items())])
-    return RunTables(pd.concat(metrics, ignore_index=True), timing_df, run_dirs, shipped_df)
+    shipped_df, tuned_df = (pd.DataFrame([{"scenario": k, **v} for k, v in sorted(references[name].items())])
+                            for name in ("shipped", "tuned"))
+    return RunTables(pd.concat(metrics, ignore_index=True), timing_df, run_dirs, shipped_df, tuned_df)
 
 
-def _shipped(summary: Path) -> dict[str, float]:
-    """summary.json's "shipped" figures, or {} (no summary yet, or one from before they were recorded)."""
+def _reference(summary: Path, name: str = "shipped") -> dict[str, float]:
+    """summary.json's figures of reference controller `name` ("shipped" or "tuned"), or {} (no summary
+    yet, or one from before they were recorded)."""
     try:
-        ref = json.loads(summary.read_text()).get("shipped", {})
+        ref = json.loads(summary.read_text()).get(name, {})
     except (OSError, ValueError, AttributeError):
         return {}
     return {k: float(v) for k, v in ref.items() if isinstance(v, (int, float))} if isinstance(ref, dict) else {}

@@ -23,13 +23,34 @@ def markdown_table(df: pd.DataFrame, floatfmt: str = ".4g") -> str:
     return "\n".join([head, rule, *rows])
 
 
+RUN_METRICS = ["reward_per_step", "mpg", "accel_rmse", "shifts_per_km", "collisions"]
+REFERENCE_ROWS = (("shipped", "shipped controller"), ("tuned", "tuned table"))
+
+
 def _runs_table(t: RunTables) -> pd.DataFrame:
+    """Per run the fleet mean of every vehicle's last evaluation (`collisions`: the share of vehicles
+    whose last evaluation collided), scenario by scenario, each scenario's runs followed by the
+    shipped controller's and the tuned table's rows on the same evaluation route (where the runs'
+    summary.json have them)."""
     final = final_evaluations(t.metrics)
+    if "collisions" not in final.columns:
+        final = final.assign(collisions=float("nan"))
     keys = ["run", "scenario", "scheme", "fleet_size", "seed"]
     routes = t.metrics.groupby(keys)["route_idx"].max().add(1).rename("routes")
-    means = final.groupby(keys)[["reward_per_step", "mpg", "accel_rmse", "shifts_per_km"]].mean()
-    return means.join(routes).reset_index()[keys + ["routes", "reward_per_step", "mpg", "accel_rmse",
-                                                   "shifts_per_km"]]
+    means = final.groupby(keys)[RUN_METRICS].mean()
+    runs = means.join(routes).reset_index()[keys + ["routes", *RUN_METRICS]].astype(object)
+    rows = []
+    for scen in sorted(runs["scenario"].unique()):
+        rows += runs[runs["scenario"] == scen].sort_values("run").to_dict("records")
+        for name, label in REFERENCE_ROWS:
+            ref = getattr(t, name)
+            if ref.empty or scen not in set(ref["scenario"]):
+                continue
+            figures = ref.set_index("scenario").loc[scen]
+            rows.append({"run": label, "scenario": scen, "scheme": "(reference)", "fleet_size": "", "seed": "",
+                         "routes": "", **{k: float(figures[k]) if k in figures.index else float("nan")
+                                          for k in RUN_METRICS}})
+    return pd.DataFrame(rows, columns=runs.columns)
 
 
 def write_report(paths: Iterable[str | Path], out_dir: str | Path, fleet_sizes: Sequence[int] = ()) -> list[Path]:
@@ -44,7 +65,8 @@ def write_report(paths: Iterable[str | Path], out_dir: str | Path, fleet_sizes: 
     rvf = reward_vs_fleet_size(t.metrics)
     spread = spread_vs_fleet_size(t.metrics)
     times = update_times(t.timings)
-    refs = {r["scenario"]: r.drop("scenario").to_dict() for _, r in t.shipped.iterrows()} if not t.shipped.empty else {}
+    refs, tuned = ({r["scenario"]: r.drop("scenario").to_dict() for _, r in df.iterrows()} if not df.empty else {}
+                   for df in (t.shipped, t.tuned))
     for scen in sorted(t.metrics["scenario"].unique()):
         if scen not in refs:
             notes.append(f"no shipped-controller reference line for {scen}: its runs' summary.json has no "
@@ -56,7 +78,7 @@ def write_report(paths: Iterable[str | Path], out_dir: str | Path, fleet_sizes: 
             mn = m[m["fleet_size"] == n]
             written.append(figures.plot_learning_curves(
                 mn, f"{scen}: learning progression, {n} vehicles (mean, min-max band)",
-                out / f"learning_curves_{scen}_n{n}.png", refs.get(scen)))
+                out / f"learning_curves_{scen}_n{n}.png", refs.get(scen), tuned.get(scen)))
             written.append(figures.plot_distributions(
                 mn, f"{scen}: evaluations of {n}-vehicle fleets", out / f"distributions_{scen}_n{n}.png"))
         written.append(figures.plot_reward_vs_fleet_size(
@@ -87,7 +109,10 @@ def _summary_markdown(t: RunTables, rvf: pd.DataFrame, times: pd.DataFrame, figs
     schemes = ", ".join(scheme_order(t.metrics["scheme"]))
     lines = ["# fleet_ray report", "",
              f"{len(t.run_dirs)} run folder(s), {len(t.metrics)} evaluation rows; schemes: {schemes}.", "",
-             "## Runs (last evaluation of every vehicle, fleet mean)", "", markdown_table(_runs_table(t)), "",
+             "## Runs (last evaluation of every vehicle, fleet mean)", "",
+             "Each scenario's runs, then the shipped controller (the start of every clone) and the tuned table "
+             "(the rule-based headroom anchor) on the same evaluation route; `collisions` is the share of the "
+             "fleet's vehicles whose last evaluation ended in a collision.", "", markdown_table(_runs_table(t)), "",
              "## Reward per step against fleet size",
              "", "Per run: the fleet-mean reward per step of each evaluation, averaged over the training "
              "routes; then, over the seeds of each scheme and fleet size (one run per seed), the mean, the std and "
@@ -101,9 +126,6 @@ def _summary_markdown(t: RunTables, rvf: pd.DataFrame, times: pd.DataFrame, figs
               "other way), inconclusive, not run (the runs it needs are missing), not tested (the runs' "
               "scale cannot test it). With 3 seeds per side the smallest one-sided p is 0.05. Also in "
               "`claims.csv`.", "", markdown_table(claims, ".2g"), ""]
-    if not t.shipped.empty:
-        lines += ["## The shipped controller on each evaluation route (the reference lines)", "",
-                  markdown_table(t.shipped), ""]
     activity = sharing_activity(t.timings)
     if not activity.empty:
         lines += ["## Is the group term acting? (learner updates of the vehicles with a group policy)", "",
