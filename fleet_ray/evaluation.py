@@ -121,8 +121,15 @@ def resolve_route(cfg, opts: dict[str, str]):
     return build_scenario(cfg.scenario, cfg.fleet.size).eval_route
 
 
-def evaluate_run(run_dir: Path, opts: dict[str, str]) -> tuple[pd.DataFrame, pd.DataFrame, Path]:
-    """(summary table, per-step traces, output folder) for the run's trained policies and the OEM."""
+def describe_route(route, dt: float) -> str:
+    """`route <name>: <seconds> s, <steps> steps of <dt> s`: the route's duration (its 1 Hz profile)
+    and the simulator steps that cover it (Δt = env.dt), which are not the same number."""
+    return f"route {route.name}: {route.duration_s:,.0f} s, {int(round(route.duration_s / dt)):,} steps of {dt:g} s"
+
+
+def evaluate_run(run_dir: Path, opts: dict[str, str]) -> tuple[pd.DataFrame, pd.DataFrame, Path, str]:
+    """(summary table, per-step traces, output folder, describe_route's line) for the run's trained
+    policies and the OEM."""
     import torch
 
     from fleet_ray.agents.learner import MPOLearner
@@ -151,7 +158,7 @@ def evaluate_run(run_dir: Path, opts: dict[str, str]) -> tuple[pd.DataFrame, pd.
         traces.append(pd.DataFrame(trace).assign(controller=name, step=lambda d: np.arange(len(d))))
     table = pd.DataFrame(rows, columns=list(TABLE_COLUMNS))
     out = Path(opts["out"]) if "out" in opts else run_dir / "eval" / route.name
-    return table, pd.concat(traces, ignore_index=True).assign(route=route.name), out
+    return table, pd.concat(traces, ignore_index=True).assign(route=route.name), out, describe_route(route, cfg.env.dt)
 
 
 def trace_figure(traces: pd.DataFrame, policy: str, path: Path) -> None:
@@ -214,12 +221,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         run_dir, opts = parse_args(argv)
-        table, traces, out = evaluate_run(run_dir, opts)
+        table, traces, out, route_line = evaluate_run(run_dir, opts)
         files = write_outputs(table, traces, out)
     except ConfigError as exc:
         print(f"fleet-ray-eval: {exc}", file=sys.stderr)
         return 2
-    print(f"route {traces.route.iloc[0]} ({int((traces.controller == 'oem').sum())} s)")
+    print(route_line)
     print(markdown_table(table))
     print(f"fleet-ray-eval: wrote {len(files)} files to {out}")
     return 0

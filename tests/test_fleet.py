@@ -152,8 +152,9 @@ def test_serial_runner_each_scheme(algo, tmp_path, bc_cache):
         assert f"vehicle_0/{k}" in tags and f"fleet/{k}_mean" in tags and f"fleet/{k}_max" in tags
         assert f"final/{k}_mean" in tags  # the HParams plugin's metric, also a scalar
     hparams, metric_tags = tb_hparams(tmp_path / "tb")  # the run as an HParams session
-    assert (hparams["algo"], hparams["fleet.size"], hparams["agent.hidden_sizes"]) == (algo, 2.0, "[32, 32]")
-    assert hparams["scenario.name"] == "single_route" and not any(k.startswith("ray.") for k in hparams)
+    assert (hparams["algo"], hparams["fleet.size"], hparams["scenario.name"]) == (algo, 2.0, "single_route")
+    # started from Python (no Hydra overrides): the run's identity only, no physics constants
+    assert set(hparams) == {"algo", "variant", "seed", "scenario.name", "fleet.size", "fleet.num_routes"}
     assert {"final/reward_per_step_mean", "final/mpg_min", "final/shifts_per_km_max"} <= metric_tags
     sch = scheme(algo)
     if sch.learns_locally:  # local learning: one learner update per segment

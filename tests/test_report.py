@@ -161,8 +161,28 @@ def test_sharing_activity_on_hand_made_updates():
 def test_stats_component_shares_sum_to_100():
     times = pd.DataFrame({c: [1.0, 0.0] for c in COMPONENTS})
     shares = component_shares(times)
-    assert shares.iloc[0].sum() == pytest.approx(100.0)
+    assert shares.iloc[0].sum() == pytest.approx(100.0) and shares.iloc[0]["other"] == pytest.approx(0.0, abs=1e-9)
     assert shares.iloc[1].sum() == 0.0  # all-zero row: no division by zero
+
+
+def test_component_shares_are_shares_of_the_whole_update_time():
+    """Issue 31, item 5: panel (b) says "share of update time"; it left out the agents' targets pass
+    (about 29 % of a smoke run's group update), so the five parts it drew summed to 100 % of less."""
+    assert "t_agent_targets_s" in COMPONENTS and "t_diagnostics_s" in COMPONENTS
+    parts = dict(t_batch_sampling_s=1.0, t_agent_targets_s=2.9, t_advantage_weights_s=0.5, t_loss_s=2.0,
+                 t_backward_s=2.0, t_optimizer_step_s=0.5, t_diagnostics_s=0.6)
+    shares = component_shares(pd.DataFrame([dict(parts, t_total_mean=10.0)])).iloc[0]
+    assert shares["t_agent_targets_s"] == pytest.approx(29.0) and shares["other"] == pytest.approx(5.0)
+    assert shares.sum() == pytest.approx(100.0)
+    older = pd.DataFrame([dict(t_batch_sampling_s=1.0, t_advantage_weights_s=1.0, t_loss_s=1.0, t_backward_s=1.0,
+                               t_optimizer_step_s=1.0, t_total_mean=10.0)])  # a run from before the two columns
+    assert component_shares(older).iloc[0]["other"] == pytest.approx(50.0)  # untimed, not spread over the five
+
+
+def test_timings_of_runs_before_the_agent_targets_column_read_as_nan(tmp_path):
+    write_synthetic_run(tmp_path / "old", "shared", 2, 0)  # timings.parquet without t_agent_targets_s
+    t = load_runs([tmp_path]).timings
+    assert t["t_agent_targets_s"].isna().all() and t["t_diagnostics_s"].isna().all()
 
 
 def test_find_run_dirs_nested_and_deduplicated(tmp_path):

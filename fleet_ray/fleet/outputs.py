@@ -16,7 +16,7 @@ from fleet_ray.atomic import write_text_atomic
 from fleet_ray.config import RunConfig
 from fleet_ray.core import SegmentOutput
 from fleet_ray.logging.writers import (FLEET_METRICS, METRIC_COLUMNS, TIMING_COLUMNS, ParquetTable,
-                                       TensorBoardLogger, flat_hparams)
+                                       TensorBoardLogger, hydra_overrides, sweep_hparams)
 
 _NAN = float("nan")
 REFERENCE_CONTROLLERS = ("shipped", "tuned")  # fleet_ray.fleet.run.reference_figures
@@ -33,9 +33,11 @@ class RunOutputs:
         self.reference = dict(reference or {})
         self.t0 = time.time()
         self.metrics = ParquetTable(self.run_dir / "metrics.parquet", METRIC_COLUMNS,
-                                    ParquetTable.read_rows(self.run_dir / "metrics.parquet") if cfg.resume else ())
+                                    ParquetTable.read_rows(self.run_dir / "metrics.parquet", METRIC_COLUMNS)
+                                    if cfg.resume else ())
         self.timings = ParquetTable(self.run_dir / "timings.parquet", TIMING_COLUMNS,
-                                    ParquetTable.read_rows(self.run_dir / "timings.parquet") if cfg.resume else ())
+                                    ParquetTable.read_rows(self.run_dir / "timings.parquet", TIMING_COLUMNS)
+                                    if cfg.resume else ())
         self.tb = TensorBoardLogger(self.run_dir / "tb", cfg.fleet.size,
                                     {k: v for k, v in self.reference.items() if k in REFERENCE_CONTROLLERS})
         self.busy_cpu_s = 0.0  # simulation + learning + distillation CPU time, all processes
@@ -71,6 +73,7 @@ class RunOutputs:
                 run_id=self.run_id, kind="learner_update", vehicle=v, index=i, n_agents=1,
                 t_total_s=seg.learner.get("update_time_s", _NAN), t_batch_sampling_s=_NAN,
                 t_advantage_weights_s=_NAN, t_loss_s=_NAN, t_backward_s=_NAN, t_optimizer_step_s=_NAN,
+                t_agent_targets_s=_NAN, t_diagnostics_s=_NAN,
                 bytes_received=0, bytes_sent=seg.bytes_sent, wall_clock_s=time.time(),
                 # how strongly the group term acted (issue "The paper's study": is sharing doing anything?)
                 policy_loss=float(seg.learner.get("policy_loss", _NAN)), loss_group=float(seg.learner.get("loss_group", _NAN)),
@@ -86,12 +89,18 @@ class RunOutputs:
         self.bytes_moved += int(diag.get("bytes_received", 0)) + int(diag.get("bytes_sent", 0)) * self.cfg.fleet.size
         i = self._coord_index
         self._coord_index += 1
-        self.tb.scalars("coordinator", {k: v for k, v in diag.items() if k != "kind"}, i)
+        # wall_clock_s is Unix time: a TensorBoard scalar (float32) holds it to 128 s, so TensorBoard gets
+        # the seconds since the run started instead (timings.parquet keeps the float64 time)
+        scalars = {k: v for k, v in diag.items() if k not in ("kind", "wall_clock_s")}
+        if "wall_clock_s" in diag:
+            scalars["wall_time_s"] = float(diag["wall_clock_s"]) - self.t0
+        self.tb.scalars("coordinator", scalars, i)
         self.timings.append([dict(
             run_id=self.run_id, kind=diag["kind"], vehicle=-1, index=i, n_agents=int(diag.get("n_agents", 0)),
             t_total_s=diag.get("t_total_s", _NAN), t_batch_sampling_s=diag.get("t_batch_sampling_s", _NAN),
             t_advantage_weights_s=diag.get("t_advantage_weights_s", _NAN), t_loss_s=diag.get("t_loss_s", _NAN),
             t_backward_s=diag.get("t_backward_s", _NAN), t_optimizer_step_s=diag.get("t_optimizer_step_s", _NAN),
+            t_agent_targets_s=diag.get("t_agent_targets_s", _NAN), t_diagnostics_s=diag.get("t_diagnostics_s", _NAN),
             bytes_received=int(diag.get("bytes_received", 0)), bytes_sent=int(diag.get("bytes_sent", 0)),
             wall_clock_s=diag.get("wall_clock_s", time.time()),
             policy_loss=_NAN, loss_group=_NAN, kl_group_c=_NAN, kl_group_d=_NAN,
@@ -107,7 +116,8 @@ class RunOutputs:
         for k in FLEET_METRICS + ("collisions",):
             vals = np.array([float(r[k]) for r in last.values()]) if last else np.array([_NAN])
             final[k] = {"mean": float(np.mean(vals)), "min": float(np.min(vals)), "max": float(np.max(vals))}
-        self.tb.hparams(flat_hparams(self.cfg), {f"final/{k}_{stat}": v[stat] for k, v in final.items()
+        self.tb.hparams(sweep_hparams(self.cfg, hydra_overrides(self.run_dir)),
+                        {f"final/{k}_{stat}": v[stat] for k, v in final.items()
                                                  for stat in ("mean", "min", "max")})
         self.tb.close()
         summary = {

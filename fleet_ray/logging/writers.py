@@ -34,6 +34,10 @@ TIMING_COLUMNS: dict[str, pa.DataType] = {
     "n_agents": pa.int64(), "t_total_s": pa.float64(), "t_batch_sampling_s": pa.float64(),
     "t_advantage_weights_s": pa.float64(), "t_loss_s": pa.float64(), "t_backward_s": pa.float64(),
     "t_optimizer_step_s": pa.float64(), "bytes_received": pa.int64(), "bytes_sent": pa.int64(),
+    # group updates: the pass over the agents' policies and critics that gives the regression its
+    # targets (Q, V, the agents' action distributions) and the diagnostics after it; with the five
+    # above they make up t_total_s. NaN for other kinds
+    "t_agent_targets_s": pa.float64(), "t_diagnostics_s": pa.float64(),
     "wall_clock_s": pa.float64(),
     # learner updates: the MPO policy loss and the group term of Eq. (agent) (mean over the update's
     # batches; NaN for other kinds, and loss_group NaN without a group policy)
@@ -78,8 +82,17 @@ class ParquetTable:
         write_atomic(self.path, lambda f: pq.write_table(table, f))
 
     @staticmethod
-    def read_rows(path: Path) -> list[dict[str, Any]]:
-        return pq.read_table(path).to_pylist() if Path(path).exists() else []
+    def read_rows(path: Path, columns: Mapping[str, pa.DataType] | None = None) -> list[dict[str, Any]]:
+        """The rows of `path` ([] when there is none). With `columns`, a float or string column the
+        file predates (a run resumed by a newer fleet_ray) reads as NaN / "" in every row."""
+        if not Path(path).exists():
+            return []
+        table = pq.read_table(path)
+        for name, dtype in (columns or {}).items():
+            if name not in table.column_names and (pa.types.is_floating(dtype) or pa.types.is_string(dtype)):
+                fill = float("nan") if pa.types.is_floating(dtype) else ""
+                table = table.append_column(name, pa.array([fill] * table.num_rows, type=dtype))
+        return table.to_pylist()
 
 
 class TensorBoardLogger:
@@ -152,7 +165,55 @@ class TensorBoardLogger:
         self.writer.close()
 
 
-def flat_hparams(cfg: Any, skip: tuple[str, ...] = ("ray", "resume", "bc_cache_dir")) -> dict[str, Any]:
+# The run's identity: always in HParams, whatever the command line set.
+IDENTITY_HPARAMS = ("algo", "variant", "seed", "scenario.name", "fleet.size", "fleet.num_routes")
+HPARAM_SKIP = ("ray", "resume", "bc_cache_dir")  # where the run ran, not what it learned with
+
+
+def hydra_overrides(run_dir: Path) -> list[str]:
+    """The run's command-line overrides as Hydra recorded them (.hydra/overrides.yaml; one job's own
+    values under multirun); [] without one (a run started from Python)."""
+    import yaml
+
+    path = Path(run_dir) / ".hydra" / "overrides.yaml"
+    try:
+        lines = yaml.safe_load(path.read_text()) if path.is_file() else []
+    except (OSError, yaml.YAMLError):
+        return []
+    return [str(x) for x in lines] if isinstance(lines, list) else []
+
+
+def sweep_hparams(cfg: Any, overrides: Iterable[str] = ()) -> dict[str, Any]:
+    """The HParams a sweep compares: the run's identity (IDENTITY_HPARAMS) and every key its
+    command line set (`overrides`, Hydra's syntax): a config key as its final value (a node given as
+    a dict: the leaves below it), a config group choice (`preset=quick`, `fleet=default`) as the
+    option's name; `hydra.*`, deletions and HPARAM_SKIP are left out. The other config leaves (the
+    physics constants, ~100 keys no sweep varies) stay in .hydra/config.yaml."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    flat = flat_hparams(cfg)
+    out = {k: flat[k] for k in IDENTITY_HPARAMS}
+    try:
+        parsed = OverridesParser.create().parse_overrides([str(o) for o in overrides])
+    except Exception:  # not Hydra's syntax: the identity alone
+        return out
+    for o in parsed:
+        key = o.key_or_group
+        if o.is_delete() or key == "hydra" or key.startswith(("hydra.", "hydra/")) or o.package is not None:
+            continue
+        if key.split(".")[0].split("/")[0] in HPARAM_SKIP:
+            continue
+        below = [k for k in flat if k.startswith(key + ".")]
+        if key in flat:
+            out[key] = flat[key]
+        elif below and isinstance(o.value(), dict):
+            out.update({k: flat[k] for k in below})
+        else:
+            out[key] = str(o.get_value_element_as_str())
+    return out
+
+
+def flat_hparams(cfg: Any, skip: tuple[str, ...] = HPARAM_SKIP) -> dict[str, Any]:
     """The run config's leaves as HParams values: numbers, bools and strings as they are, lists as
     their text; `skip` drops where the run ran from what it learned with."""
     out: dict[str, Any] = {}

@@ -17,7 +17,8 @@ LABELS = {"reward_per_step": "reward per step", "mpg": "MPG", "accel_rmse": "acc
           "shifts_per_km": "shifts per km", "individual": "individual (baseline)", "shared": "shared learning",
           "impala": "IMPALA", "modified_impala": "modified IMPALA", "t_batch_sampling_s": "batch sampling",
           "t_advantage_weights_s": "advantage weights", "t_loss_s": "loss", "t_backward_s": "backpropagation",
-          "t_optimizer_step_s": "optimizer step"}
+          "t_optimizer_step_s": "optimizer step", "t_agent_targets_s": "agents' targets (Q, V)",
+          "t_diagnostics_s": "diagnostics", "other": "other (not timed apart)"}
 
 
 def _label(key: str) -> str:
@@ -92,8 +93,9 @@ def plot_reward_vs_fleet_size(summary: pd.DataFrame, title: str, path: Path,
 
 
 def plot_update_cost(times: pd.DataFrame, title: str, path: Path) -> Path:
-    """fig:scenario2computation: (a) group/central update time vs fleet size, (b) the components'
-    shares of the group-policy regression, (c) bytes the coordinator receives per update."""
+    """fig:scenario2computation: (a) group/central update time vs fleet size, (b) each timed part's
+    share of the group update's whole time (the agents' targets pass included; `other` is what no
+    part timed), (c) bytes the coordinator receives per update."""
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     for (scheme, kind), s in times.groupby(["scheme", "kind"]):
         s = s.sort_values("fleet_size")
@@ -107,11 +109,11 @@ def plot_update_cost(times: pd.DataFrame, title: str, path: Path) -> Path:
     group = times[times["kind"] == "group_update"]
     if group.empty:
         group = times
-    group = group.groupby("fleet_size")[list(COMPONENTS)].mean().reset_index()
+    group = group.groupby("fleet_size")[["t_total_mean", *COMPONENTS]].mean().reset_index()
     shares = component_shares(group)
     bottom = pd.Series(0.0, index=shares.index)
     x = group["fleet_size"].astype(str)
-    for comp in COMPONENTS:
+    for comp in (*COMPONENTS, "other"):
         axes[1].bar(x, shares[comp], bottom=bottom, label=_label(comp))
         bottom = bottom + shares[comp]
     axes[1].set(xlabel="fleet size (vehicles)", ylabel="share of update time [%]",

@@ -17,6 +17,8 @@ REQUIRED_METRIC_COLUMNS = ("scheme", "scenario", "fleet_size", "seed", "vehicle"
                            "reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
 REQUIRED_TIMING_COLUMNS = ("kind", "t_total_s", "t_batch_sampling_s", "t_advantage_weights_s", "t_loss_s",
                            "t_backward_s", "t_optimizer_step_s", "bytes_received", "bytes_sent")
+# Group-update components timings.parquet gained later: NaN in runs that predate them.
+LATER_TIMING_COLUMNS = ("t_agent_targets_s", "t_diagnostics_s")
 
 
 @dataclass
@@ -76,6 +78,7 @@ def load_runs(paths: Iterable[str | Path]) -> RunTables:
                 found.setdefault(str(m.iloc[0]["scenario"]), ref)
         if (d / TIMINGS_FILE).exists():
             t = _read(d / TIMINGS_FILE, REQUIRED_TIMING_COLUMNS)
+            t = t.assign(**{c: float("nan") for c in LATER_TIMING_COLUMNS if c not in t.columns})
             first = m.iloc[0]
             timings.append(t.assign(run=name, scheme=first["scheme"], scenario=first["scenario"],
                                     fleet_size=int(first["fleet_size"]), seed=int(first["seed"])))
@@ -83,7 +86,8 @@ def load_runs(paths: Iterable[str | Path]) -> RunTables:
         raise ConfigError(f"RUN_DIR={[str(d) for d in run_dirs]!r}: expected at least one evaluation row; "
                           f"every {METRICS_FILE} found is empty")
     timing_df = pd.concat(timings, ignore_index=True) if timings else pd.DataFrame(
-        columns=list(REQUIRED_TIMING_COLUMNS) + ["run", "scheme", "scenario", "fleet_size", "seed"])
+        columns=list(REQUIRED_TIMING_COLUMNS) + list(LATER_TIMING_COLUMNS) + ["run", "scheme", "scenario", "fleet_size",
+                                                                               "seed"])
     shipped_df, tuned_df = (pd.DataFrame([{"scenario": k, **v} for k, v in sorted(references[name].items())])
                             for name in ("shipped", "tuned"))
     return RunTables(pd.concat(metrics, ignore_index=True), timing_df, run_dirs, shipped_df, tuned_df)

@@ -14,7 +14,9 @@ from fleet_ray.config import SCHEMES
 
 CURVE_METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")  # fig:scenario1results/3results
 DISTRIBUTION_METRICS = ("mpg", "accel_rmse", "shifts_per_km")  # fig:scenario2performance
-COMPONENTS = ("t_batch_sampling_s", "t_advantage_weights_s", "t_loss_s", "t_backward_s", "t_optimizer_step_s")
+# The timed parts of a group update (fleet_ray/sharing/group_learner.py), in the order they run.
+COMPONENTS = ("t_batch_sampling_s", "t_agent_targets_s", "t_advantage_weights_s", "t_loss_s", "t_backward_s",
+              "t_optimizer_step_s", "t_diagnostics_s")
 UPDATE_KINDS = ("group_update", "central_update")  # fig:scenario2computation
 
 
@@ -182,10 +184,17 @@ def sharing_activity(timings: pd.DataFrame) -> pd.DataFrame:
 
 
 def component_shares(times: pd.DataFrame) -> pd.DataFrame:
-    """Each component's share (%) of the summed components, per row of update_times (NaN parts count 0)."""
-    parts = times[list(COMPONENTS)].fillna(0.0)
-    total = parts.sum(axis=1).where(lambda s: s > 0)
-    return parts.div(total, axis=0).mul(100.0).fillna(0.0)
+    """Each component's share (%) of the update's whole time, per row of update_times, and `other`:
+    what no component timed (runs that predate a component column count it there). The whole is
+    `t_total_mean` where the frame has it (never less than the summed components), else their sum.
+    NaN parts count 0; an all-zero row gives zeros."""
+    parts = times.reindex(columns=list(COMPONENTS)).astype(float).fillna(0.0)
+    summed = parts.sum(axis=1)
+    total = times["t_total_mean"].astype(float).fillna(0.0).clip(lower=summed) if "t_total_mean" in times else summed
+    total = total.where(total > 0)
+    shares = parts.div(total, axis=0).mul(100.0)
+    shares["other"] = (100.0 - shares.sum(axis=1, min_count=1)).clip(lower=0.0)
+    return shares.fillna(0.0)
 
 
 def final_evaluations(metrics: pd.DataFrame) -> pd.DataFrame:
