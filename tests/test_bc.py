@@ -156,3 +156,27 @@ def test_critic_ensemble_distillation_does_not_depend_on_its_chunk_size():
     assert outs[0]["critic_warmup_gap_sd"] == pytest.approx(outs[1]["critic_warmup_gap_sd"], rel=1e-5)
     for k in nets[0]:
         torch.testing.assert_close(nets[0][k], nets[1][k], rtol=1e-4, atol=1e-5)
+
+
+def test_the_start_cache_key_covers_what_the_warmed_critic_depends_on():
+    """The cached start holds a critic warmed with the run's gamma, Retrace and critic settings: a run
+    that changes them must not reuse a start warmed with others. Settings of the later policy steps
+    (the anchor, the group term) leave the key alone, so ablations share one start."""
+    import dataclasses
+
+    from fleet_ray.agents.bc import NOT_START_FIELDS, START_FIELDS, bc_cache_key
+
+    base = MPOConfig(**SMALL)
+    key = lambda **kw: bc_cache_key(EnvConfig(), dataclasses.replace(base, **kw), 0, 1000, 2)  # noqa: E731
+    k0 = key()
+    for change in (dict(gamma=0.97), dict(critic_lr=1e-4), dict(retrace_steps=4), dict(tau_critic=0.02),
+                   dict(num_action_samples=20), dict(batch_size=128), dict(hidden_sizes=[32, 32]),
+                   dict(bc_critic_ensemble=3), dict(sample_eval_dtype="bfloat16")):
+        assert key(**change) != k0, change
+    for same in (dict(anchor_kl_continuous=0.0), dict(group_kl_form="penalty"), dict(actor_lr=3e-4),
+                 dict(torch_threads=2)):
+        assert key(**same) == k0, same
+    # every field is classified, so a new field forces the decision
+    fields = {f.name for f in dataclasses.fields(MPOConfig)}
+    classified = {f for f in fields if f.startswith("bc_")} | set(START_FIELDS) | set(NOT_START_FIELDS)
+    assert fields == classified, sorted(fields ^ classified)

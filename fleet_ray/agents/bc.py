@@ -154,11 +154,28 @@ def clone_policy(obs_space: gym.spaces.Box, action_space: gym.Space, cfg: MPOCon
     return {k: v.detach().clone() for k, v in net.state_dict().items()}, report
 
 
+# The learner settings the starting point depends on besides the bc_* fields: the clone's networks,
+# and the critic warm-up (Retrace targets, critic optimiser, sampled actions, buffer, numerics).
+START_FIELDS = ("hidden_sizes", "gamma", "retrace_lambda", "retrace_steps", "critic_lr", "tau_critic",
+                "batch_size", "num_action_samples", "grad_clip_norm", "replay_capacity", "sample_eval_dtype",
+                "sample_eval_chunk_rows", "fused_elu", "device")
+# ... and those it does not: the policy step, its duals and bounds, the group term, the anchor, and
+# settings of the learner's updates after the start. Every MPOConfig field is in one of the two.
+NOT_START_FIELDS = ("actor_lr", "dual_lr", "num_batches", "xi_continuous", "xi_discrete", "epsilon_mean",
+                    "epsilon_stddev", "epsilon_discrete", "discrete_estep", "tau_actor", "group_kl_discrete",
+                    "group_kl_continuous", "group_kl_tolerance_discrete", "group_kl_tolerance_continuous",
+                    "group_kl_form",
+                    "anchor_kl_continuous", "anchor_kl_discrete", "init_alpha_anchor", "init_temperature",
+                    "init_alpha_mean", "init_alpha_stddev", "init_alpha_discrete", "min_replay_size",
+                    "torch_threads")
+
+
 def bc_cache_key(env_cfg: Any, cfg: MPOConfig, seed: int, num_steps: int, epochs: int) -> str:
-    """Hash of everything the clone depends on."""
-    payload = {"v": BC_VERSION, "hidden": list(cfg.hidden_sizes), "seed": seed, "env": dataclasses.asdict(env_cfg),
-               "num_steps": num_steps, "epochs": epochs,
-               **{k: v for k, v in dataclasses.asdict(cfg).items() if k.startswith("bc_")}}
+    """Hash of everything the starting point (clone and warmed critic) depends on: the environment,
+    the seed, the clone's length, every bc_* field and START_FIELDS."""
+    fields = dataclasses.asdict(cfg)
+    payload = {"v": BC_VERSION, "seed": seed, "env": dataclasses.asdict(env_cfg), "num_steps": num_steps,
+               "epochs": epochs, **{k: v for k, v in fields.items() if k.startswith("bc_") or k in START_FIELDS}}
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -296,8 +313,11 @@ def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | P
         path = Path(cache_dir) / f"oem_clone_{bc_cache_key(env_cfg, cfg, seed, num_steps, epochs)}.pt"
         if path.exists():
             saved = torch.load(path, weights_only=True)
+            report = dict(saved["report"], cached=1.0)
+            if report.get("eval_route") != eval_route:  # the key does not hold the route the report scores
+                report.update(_start_figures(saved["weights"], env_cfg, eval_route, cfg))
             return StartingPoint(saved["weights"], saved["critic"], {k: v.numpy() for k, v in saved["experience"].items()},
-                                 dict(saved["report"], cached=1.0), saved["critic_opt"])
+                                 report, saved["critic_opt"])
     cycles = [c for c in list_cycles() if c.startswith("truck_")]
     routes = [load_cycle(c) for c in cycles]
     oem = OEMController(env_cfg)
@@ -308,19 +328,8 @@ def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | P
 
     weights, report = clone_policy(probe.observation_space, probe.action_space, cfg, oem.act, env_for, seed,
                                    num_steps, epochs, action_mask_index=GEAR_ACTION_MASK_OBS)
-    net = PolicyNet(probe.observation_space, ActionSpec.from_space(probe.action_space), cfg.hidden_sizes)
-    net.load_state_dict(weights)
-    spec = net.spec
-
-    def clone_greedy(obs: np.ndarray) -> Any:
-        with torch.inference_mode():
-            mean, _, logits = net(torch.as_tensor(obs, dtype=torch.float32)[None])
-        return spec.to_env(mean[0].numpy(), int(logits[0].argmax()))
-
-    route = load_cycle(eval_route)
-    report.update({f"oem_{k}": float(v) for k, v in evaluate(oem.act, route, env_cfg).items()})
-    report.update({f"clone_{k}": float(v) for k, v in evaluate(clone_greedy, route, env_cfg).items()})
-    report.update(eval_route=eval_route, cached=0.0)
+    report.update(_start_figures(weights, env_cfg, eval_route, cfg))
+    report.update(cached=0.0)
     critic, critic_opt, experience, warm = warm_critic(weights, cfg, env_for, seed, num_steps, cfg.bc_critic_steps,
                                            (AFTERSTATE_INDEX, AFTERSTATE_OFFSET))
     report.update(warm)
@@ -331,3 +340,26 @@ def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | P
                     "experience": {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in experience.items()}}, tmp)
         tmp.replace(path)
     return StartingPoint(weights, critic, experience, report, critic_opt)
+
+
+def _start_figures(weights: dict[str, torch.Tensor], env_cfg: Any, eval_route: str, cfg: MPOConfig) -> dict[str, Any]:
+    """The report's `evaluate()` figures of the shipped controller (`oem_*`) and of the greedy clone
+    (`clone_*`) on eval_route."""
+    from fleet_ray.env import OEMController, evaluate, make_env
+    from fleet_ray.routes import load_cycle
+
+    route = load_cycle(eval_route)
+    probe = make_env(route, env_cfg)
+    net = PolicyNet(probe.observation_space, ActionSpec.from_space(probe.action_space), cfg.hidden_sizes)
+    net.load_state_dict(weights)
+    spec = net.spec
+
+    def clone_greedy(obs: np.ndarray) -> Any:
+        with torch.inference_mode():
+            mean, _, logits = net(torch.as_tensor(obs, dtype=torch.float32)[None])
+        return spec.to_env(mean[0].numpy(), int(logits[0].argmax()))
+
+    out: dict[str, Any] = {f"oem_{k}": float(v) for k, v in evaluate(OEMController(env_cfg).act, route, env_cfg).items()}
+    out.update({f"clone_{k}": float(v) for k, v in evaluate(clone_greedy, route, env_cfg).items()})
+    out["eval_route"] = eval_route
+    return out
