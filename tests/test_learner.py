@@ -72,6 +72,22 @@ def test_every_space_acts_and_learns_on_one_code_path(kind):
     assert learner.sample_states(7).shape == (7, 3) and learner.num_transitions == 120
 
 
+def test_the_group_term_reports_when_and_how_hard_it_acts_in_either_form():
+    """A group policy far from the agent's: the penalty form acts at every policy step, the band form
+    not at all behind a wide free band; the pull (group gradient over M-step gradient) follows."""
+    space = SPACES["hybrid"]
+    group = GroupPolicy(3, MPOLearner(OBS, space, small_cfg(), seed=5).policy_weights())
+    diags = {}
+    for form, tol in (("penalty", 0.05), ("band", 100.0)):
+        learner = MPOLearner(OBS, space, small_cfg(group_kl_form=form, group_kl_tolerance_discrete=tol,
+                                                   group_kl_tolerance_continuous=tol), seed=0)
+        fill(learner, space)
+        diags[form] = learner.update(group)
+    assert diags["penalty"]["group_active"] == 1.0 and diags["penalty"]["group_pull"] > 0
+    assert diags["band"]["group_active"] == 0.0 and diags["band"]["group_pull"] == 0.0
+    assert diags["band"]["loss_group"] == 0.0 and diags["penalty"]["loss_group"] > 0
+
+
 def test_greedy_act_is_deterministic_and_logp_matches_distribution():
     learner = MPOLearner(OBS, SPACES["hybrid"], small_cfg(), seed=0)
     obs = np.array([0.3, -0.2, 0.1], np.float32)

@@ -114,6 +114,32 @@ def test_group_kl_tolerance_is_a_free_band():
     assert loss.item() == pytest.approx(expected, rel=1e-6)
 
 
+def test_group_kl_penalty_form_always_acts_on_the_gear_kl_and_the_torque_mean():
+    """The fixed-weight form: lambda_d KL_d + lambda_c (mu_i - mu_g)^2 / (2 sigma_i^2), on hand-made numbers,
+    non-zero where the band form is inside its free band, blind to the group's std."""
+    mean, std, logits = torch.zeros(2, 1), torch.full((2, 1), 0.5), torch.zeros(2, 3)
+    g_logits = torch.log(torch.tensor([[0.4, 0.3, 0.3]])).expand(2, 3)
+    kl_d = 0.4 * math.log(0.4 / (1 / 3)) + 2 * 0.3 * math.log(0.3 / (1 / 3))  # KL(pi_g || pi_i), uniform pi_i
+    for g_std in (0.5, 2.0):  # the group's std does not enter the mean part
+        loss, d = mpo.group_kl_loss(mean, std, logits, mean + 0.1, torch.full((2, 1), g_std), g_logits, 0.1, 0.2,
+                                    0.05, 0.05, torch.ones(2), form="penalty")
+        assert loss.item() == pytest.approx(0.2 * kl_d + 0.1 * 0.1 ** 2 / (2 * 0.25), rel=1e-5)
+        assert d["group_active"].item() == 1.0
+    band, d = mpo.group_kl_loss(mean, std, logits, mean + 0.1, std, g_logits, 0.1, 0.2, 0.05, 0.05, torch.ones(2))
+    assert d["kl_group_d"].item() < 0.05 and band.item() == 0.0 and d["group_active"].item() == 0.0
+    with pytest.raises(ValueError, match="'huber'"):
+        mpo.group_kl_loss(mean, std, logits, mean, std, logits, 0.1, 0.2, 0.0, 0.0, torch.ones(2), form="huber")
+
+
+def test_group_pull_is_the_gradient_norm_ratio_at_the_outputs():
+    from fleet_ray.agents.learner import group_pull
+    mean = torch.ones(3, 1, requires_grad=True)
+    loss_g = (2.0 * mean).sum()   # gradient 2 per state
+    loss_m = (0.5 * mean).sum()   # gradient 0.5 per state
+    assert group_pull(loss_g, loss_m, (mean,)).item() == pytest.approx(4.0)
+    assert group_pull(loss_g * 0.0, loss_m, (mean,)).item() == 0.0  # an inactive group term pulls nothing
+
+
 def test_group_kl_gradient_reaches_only_the_agent():
     mean = torch.zeros(2, 1, requires_grad=True)
     g_mean = torch.ones(2, 1, requires_grad=True)

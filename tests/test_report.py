@@ -156,6 +156,11 @@ def test_sharing_activity_on_hand_made_updates():
     assert row["zeta_ess_median"] == pytest.approx(0.2)
     older = pd.DataFrame(rows).drop(columns="zeta_ess_fraction")  # runs from before the column: NaN, not an error
     assert np.isnan(sharing_activity(older).iloc[0]["zeta_ess_median"])
+    assert np.isnan(row["share_steps_active"]) and np.isnan(row["group_pull_median"])  # no such columns here
+    newer = pd.DataFrame([dict(r, group_active=a, group_pull=p) for r, (a, p) in zip(
+        rows, ((0.0, 0.0), (0.5, 0.2), (0.0, 0.0), (0.25, 0.1), (NAN, NAN), (NAN, NAN)))])
+    row = sharing_activity(newer).iloc[0]
+    assert row["share_steps_active"] == pytest.approx(0.1875) and row["group_pull_median"] == pytest.approx(0.05)
 
 
 def test_stats_component_shares_sum_to_100():

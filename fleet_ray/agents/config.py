@@ -32,6 +32,9 @@ class MPOConfig:
     group_kl_continuous: float = 0.8  # lambda_c, paper Eq. (agent)
     group_kl_tolerance_discrete: float = 0.05  # eps_g_d: free KL band of the gear part before lambda_d applies
     group_kl_tolerance_continuous: float = 0.05  # eps_g_mu: free KL band of the torque part before lambda_c applies
+    # How the group KL enters the policy loss: "band" (lambda * max(0, KL - eps_g) per part) or "penalty"
+    # (lambda_d KL_d + lambda_c times the mean part of the torque KL, always acting; the tolerances unused).
+    group_kl_form: str = "band"
     # Trust region around the starting policy (the anchor; docs/learner.md): E KL(pi_0 || pi) per part.
     # 0 switches a part's bound off (the paper's plain MPO).
     anchor_kl_continuous: float = 0.001  # 0.005 before item 6 of docs/learner.md "Learning that pays off"
@@ -99,6 +102,8 @@ class MPOConfig:
                 f">= retrace_steps ({self.retrace_steps})")
         require(self.batch_size >= self.retrace_steps, "agent.batch_size", self.batch_size,
                 f">= retrace_steps ({self.retrace_steps})")
+        require(self.group_kl_form in ("band", "penalty"), "agent.group_kl_form", self.group_kl_form,
+                "'band' or 'penalty'")
         require(self.discrete_estep in ("sampled", "exact"), "agent.discrete_estep", self.discrete_estep,
                 "'sampled' or 'exact'")
         require(self.sample_eval_dtype in ("auto", "float32", "bfloat16"), "agent.sample_eval_dtype",

@@ -279,9 +279,9 @@ class MPOLearner:
                 g_mean, g_std, g_logits = group(e_states)
             loss_g, d_g = mpo.group_kl_loss(mean, std, logits, g_mean, g_std, g_logits, cfg.group_kl_continuous,
                                             cfg.group_kl_discrete, cfg.group_kl_tolerance_continuous,
-                                            cfg.group_kl_tolerance_discrete, mask)
+                                            cfg.group_kl_tolerance_discrete, mask, cfg.group_kl_form)
+            diag.update(d_g, group_pull=group_pull(loss_g, loss_c + loss_d, (mean, std, logits)))
             loss = loss + loss_g
-            diag.update(d_g)
         if self.anchor_net is not None and (cfg.anchor_kl_continuous > 0 or cfg.anchor_kl_discrete > 0):
             with torch.no_grad():
                 a_mean, a_std, a_logits = self.anchor_net(e_states)
@@ -378,3 +378,18 @@ def _polyak(target: nn.Module, online: nn.Module, rate: float) -> None:
         torch._foreach_lerp_(t_params, o_params, rate)
         for tb, ob in zip(target.buffers(), online.buffers()):
             tb.copy_(ob)
+
+
+def group_pull(loss_group: torch.Tensor, loss_mstep: torch.Tensor, outputs: tuple[torch.Tensor, ...]) -> torch.Tensor:
+    """How strongly the group term pulls against the M-step: the norm of its gradient with respect to
+    the policy's outputs (mean, std, logits at the batch's states) over the M-step loss's. 0 where the
+    group term is inactive; about 1 where the two pull equally hard."""
+    live = [o for o in outputs if o.requires_grad and o.numel()]
+    if not live or not loss_group.requires_grad or float(loss_group.detach()) == 0.0:
+        return loss_group.detach() * 0.0
+    g_group = torch.autograd.grad(loss_group, live, retain_graph=True, allow_unused=True)
+    g_mstep = torch.autograd.grad(loss_mstep, live, retain_graph=True, allow_unused=True)
+
+    def norm(gs: tuple[torch.Tensor | None, ...]) -> torch.Tensor:
+        return torch.sqrt(sum(((g.float() ** 2).sum() for g in gs if g is not None), torch.zeros(())))
+    return (norm(g_group) / norm(g_mstep).clamp_min(1e-12)).detach()

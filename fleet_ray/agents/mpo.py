@@ -133,19 +133,33 @@ def categorical_mstep_loss(logits: torch.Tensor, target_logits: torch.Tensor, ac
     return loss, {"nll_d": nll.detach(), "kl_discrete": kl.detach(), "alpha_discrete": alpha.detach()}
 
 
+GROUP_KL_FORMS = ("band", "penalty")
+
+
 def group_kl_loss(mean: torch.Tensor, std: torch.Tensor, logits: torch.Tensor, group_mean: torch.Tensor,
                   group_std: torch.Tensor, group_logits: torch.Tensor, lambda_c: float, lambda_d: float,
-                  tolerance_c: float, tolerance_d: float, mask: torch.Tensor) -> tuple[torch.Tensor, Diag]:
+                  tolerance_c: float, tolerance_d: float, mask: torch.Tensor,
+                  form: str = "band") -> tuple[torch.Tensor, Diag]:
     """Forward KL to the group policy, paper Eq. (agent): lambda_c KL(pi_g^c||pi_i^c) + lambda_d KL(pi_g^d||pi_i^d).
 
     For independent factors KL(pi_g || pi_i) = KL_c + KL_d exactly (the pi_g^d, pi_g^c factors in
-    Eq. (agent) integrate to 1). Each part is penalised only above its tolerance eps_g (docs/learner.md):
-    lambda * max(0, E_s KL - eps_g). Gradient flows into the agent policy only.
-    """
+    Eq. (agent) integrate to 1). Two forms:
+    - "band": each part penalised only above its tolerance eps_g, lambda * max(0, E_s KL - eps_g);
+    - "penalty": a fixed-weight penalty that always acts, lambda_d E_s KL_d + lambda_c E_s KL_mu, where
+      KL_mu = (mu_i - mu_g)^2 / (2 sigma_i^2) is the mean part of the Gaussian KL (the form of the
+      paper's authors' published code; the tolerances are not used).
+    Gradient flows into the agent policy only. `group_active` is 1 where the loss is non-zero."""
     kl_c = masked_mean(gaussian_kl(group_mean.detach(), group_std.detach(), mean, std).sum(-1), mask)
     kl_d = masked_mean(categorical_kl(group_logits.detach(), logits), mask)
-    loss = lambda_c * F.relu(kl_c - tolerance_c) + lambda_d * F.relu(kl_d - tolerance_d)
-    return loss, {"kl_group_c": kl_c.detach(), "kl_group_d": kl_d.detach(), "loss_group": loss.detach()}
+    if form == "band":
+        loss = lambda_c * F.relu(kl_c - tolerance_c) + lambda_d * F.relu(kl_d - tolerance_d)
+    elif form == "penalty":
+        kl_mu = masked_mean(((mean - group_mean.detach()) ** 2 / (2.0 * std ** 2)).sum(-1), mask)
+        loss = lambda_c * kl_mu + lambda_d * kl_d
+    else:
+        raise ValueError(f"group KL form {form!r}: expected one of {GROUP_KL_FORMS}")
+    return loss, {"kl_group_c": kl_c.detach(), "kl_group_d": kl_d.detach(), "loss_group": loss.detach(),
+                  "group_active": (loss.detach() > 0).float()}
 
 
 def anchor_kl_loss(mean: torch.Tensor, std: torch.Tensor, logits: torch.Tensor, anchor_mean: torch.Tensor,

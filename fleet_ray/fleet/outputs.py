@@ -78,7 +78,8 @@ class RunOutputs:
                 # how strongly the group term acted (issue "The paper's study": is sharing doing anything?)
                 policy_loss=float(seg.learner.get("policy_loss", _NAN)), loss_group=float(seg.learner.get("loss_group", _NAN)),
                 kl_group_c=float(seg.learner.get("kl_group_c", _NAN)), kl_group_d=float(seg.learner.get("kl_group_d", _NAN)),
-                zeta_ess_fraction=_NAN))
+                group_active=float(seg.learner.get("group_active", _NAN)),
+                group_pull=float(seg.learner.get("group_pull", _NAN)), zeta_ess_fraction=_NAN))
         if timing_rows:
             self.timings.append(timing_rows)
 
@@ -103,7 +104,7 @@ class RunOutputs:
             t_agent_targets_s=diag.get("t_agent_targets_s", _NAN), t_diagnostics_s=diag.get("t_diagnostics_s", _NAN),
             bytes_received=int(diag.get("bytes_received", 0)), bytes_sent=int(diag.get("bytes_sent", 0)),
             wall_clock_s=diag.get("wall_clock_s", time.time()),
-            policy_loss=_NAN, loss_group=_NAN, kl_group_c=_NAN, kl_group_d=_NAN,
+            policy_loss=_NAN, loss_group=_NAN, kl_group_c=_NAN, kl_group_d=_NAN, group_active=_NAN, group_pull=_NAN,
             zeta_ess_fraction=float(diag.get("zeta_ess_fraction", _NAN)))])
 
     def finish(self, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:

@@ -42,6 +42,9 @@ TIMING_COLUMNS: dict[str, pa.DataType] = {
     # learner updates: the MPO policy loss and the group term of Eq. (agent) (mean over the update's
     # batches; NaN for other kinds, and loss_group NaN without a group policy)
     "policy_loss": pa.float64(), "loss_group": pa.float64(), "kl_group_c": pa.float64(), "kl_group_d": pa.float64(),
+    # ... the share of the update's policy steps where the group term was non-zero, and its pull: the norm
+    # of its gradient at the policy's outputs over the M-step's (fleet_ray.agents.learner.group_pull)
+    "group_active": pa.float64(), "group_pull": pa.float64(),
     # group updates: the advantage weights' effective sample size as a fraction of the pooled states
     # (docs/sharing.md, "Advantage weights: measured"); NaN for other kinds
     "zeta_ess_fraction": pa.float64(),

@@ -159,12 +159,13 @@ def update_times(timings: pd.DataFrame) -> pd.DataFrame:
 def sharing_activity(timings: pd.DataFrame) -> pd.DataFrame:
     """How strongly the group term of Eq. (agent) acted, per run of a scheme with a group policy:
     the share of learner updates with a non-zero group loss (the KL outside its free band ε_g), the
-    mean group loss, its ratio to the mean |MPO policy loss|, the median group KL per part, and the
+    share of policy steps with one and the median pull of the group term against the M-step (NaN for
+    runs that predate those columns), the mean group loss, its ratio to the mean |MPO policy loss|, the median group KL per part, and the
     median effective sample size of the group updates' advantage weights (NaN for runs that predate
     that column). Empty when the runs predate the `loss_group` column of timings.parquet."""
     keys = ["scenario", "scheme", "fleet_size", "seed"]
-    cols = keys + ["updates", "share_active", "loss_group_mean", "loss_group_over_policy_loss",
-                   "kl_group_c_median", "kl_group_d_median", "zeta_ess_median"]
+    cols = keys + ["updates", "share_active", "share_steps_active", "group_pull_median", "loss_group_mean",
+                   "loss_group_over_policy_loss", "kl_group_c_median", "kl_group_d_median", "zeta_ess_median"]
     if "loss_group" not in timings.columns:
         return pd.DataFrame(columns=cols)
     t = timings[(timings["kind"] == "learner_update") & timings["loss_group"].notna()]
@@ -175,7 +176,11 @@ def sharing_activity(timings: pd.DataFrame) -> pd.DataFrame:
     rows = []
     for key, g in t.groupby(keys):
         lg, pl = g["loss_group"].to_numpy(float), g["policy_loss"].abs().to_numpy(float)
+        steps = g["group_active"] if "group_active" in g.columns else pd.Series(dtype=float)
+        pull = g["group_pull"] if "group_pull" in g.columns else pd.Series(dtype=float)
         rows.append(dict(zip(keys, key), updates=len(g), share_active=float(np.mean(lg > 0)),
+                         share_steps_active=float(steps.mean()) if steps.notna().any() else math.nan,
+                         group_pull_median=float(pull.median()) if pull.notna().any() else math.nan,
                          loss_group_mean=float(lg.mean()),
                          loss_group_over_policy_loss=float(lg.mean() / pl.mean()) if pl.mean() > 0 else math.nan,
                          kl_group_c_median=float(g["kl_group_c"].median()), kl_group_d_median=float(g["kl_group_d"].median()),
