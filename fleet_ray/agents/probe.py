@@ -135,3 +135,69 @@ def probe_states(policy: torch.nn.Module, spec: Any, make_env: Callable[[], gym.
         return []
     pick = {candidates[int(round(i))] for i in np.linspace(0, len(candidates) - 1, min(n, len(candidates)))}
     return rollout(pick)[1]
+
+
+def _paired_return(learner: MPOLearner, probe: Probe, a_cont: np.ndarray, a_disc: int, horizon: int,
+                   gamma: float, seed: int) -> float:
+    """Discounted return of (a_cont, a_disc) at the probe state, then the learner's stochastic policy,
+    with the policy's noise drawn from `seed` (the same seed for two first actions: common random
+    numbers, so their difference carries the first action's effect, not the sampling noise), plus
+    gamma^horizon V from the critic."""
+    env = copy.deepcopy(probe.env)
+    action = learner.spec.to_env(a_cont, a_disc)
+    total, disc = 0.0, 1.0
+    saved = learner.act_rng
+    learner.act_rng = np.random.default_rng(seed)
+    try:
+        for _ in range(horizon):
+            obs, r, terminated, truncated, _ = env.step(action)
+            total += disc * r
+            disc *= gamma
+            if terminated or truncated:
+                return total
+            action, _ = learner.act(obs)
+        return total + disc * _v(learner, obs)
+    finally:
+        learner.act_rng = saved
+
+
+def probe_torque(learner: MPOLearner, probes: list[Probe], cut: float = 0.1, horizon: int = 200,
+                 rollouts: int = 4, seed: int = 0) -> dict[str, Any]:
+    """Critic vs Monte-Carlo effect of cutting the first step's torque: at each probe state, the gap
+    Q(s, (1 - cut) T, g) - Q(s, T, g) at the policy's mean torque T and greedy gear g, against the
+    same gap of paired Monte-Carlo returns (`_paired_return`: both first actions followed by the same
+    draws of the stochastic policy). Reports the sign agreement of the gaps, their mean absolute
+    error, their means, and the Monte-Carlo estimate's noise floor (`mc_self_agreement`: the sign
+    agreement of the first half of the paired rollouts' gaps with the second half's)."""
+    spec = learner.spec
+    crit, mc, halves, rows = [], [], [], []
+    for i, p in enumerate(probes):
+        with torch.no_grad():
+            o = torch.as_tensor(p.obs, dtype=torch.float32)[None]
+            mean, _, logits = learner.policy(o)
+        g = int(logits[0].argmax())
+        base = mean[0].clamp(-1.0, 1.0).numpy()
+        env_action = spec.to_env(base, g)
+        torque = np.asarray(env_action[0] if isinstance(env_action, tuple) else env_action, np.float32)
+        cut_cont, _ = spec.from_env((torque * (1.0 - cut), g) if spec.n_disc else torque * (1.0 - cut))
+        with torch.no_grad():
+            acts = torch.as_tensor(np.stack([base, cut_cont]), dtype=torch.float32)
+            q = learner.critic(o.expand(2, -1), acts, one_hot(torch.full((2,), g), spec.n_disc)).numpy()
+        diffs = [_paired_return(learner, p, cut_cont, g, horizon, learner.cfg.gamma, seed * 100_003 + i * 101 + j)
+                 - _paired_return(learner, p, base, g, horizon, learner.cfg.gamma, seed * 100_003 + i * 101 + j)
+                 for j in range(rollouts)]
+        crit.append(float(q[1] - q[0]))
+        mc.append(float(np.mean(diffs)))
+        if rollouts >= 2:
+            halves.append((float(np.mean(diffs[:rollouts // 2])), float(np.mean(diffs[rollouts // 2:]))))
+        rows.append({"torque_nm": float(torque.ravel()[0]), "critic_gap": crit[-1], "mc_gap": mc[-1]})
+    c, m = np.asarray(crit), np.asarray(mc)
+    nan = float("nan")
+    return {"probes": rows, "num_gaps": int(len(c)), "cut": cut,
+            "sign_agreement": float(np.mean(np.sign(c) == np.sign(m))) if len(c) else nan,
+            "mc_self_agreement": float(np.mean([np.sign(a) == np.sign(b) for a, b in halves])) if halves else nan,
+            "gap_mae": float(np.mean(np.abs(c - m))) if len(c) else nan,
+            "mc_gap_mean": float(np.mean(m)) if len(m) else nan,
+            "critic_gap_mean": float(np.mean(c)) if len(c) else nan,
+            "mc_share_cut_worse": float(np.mean(m < 0)) if len(m) else nan,
+            "critic_share_cut_worse": float(np.mean(c < 0)) if len(c) else nan}
