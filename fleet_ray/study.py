@@ -59,14 +59,13 @@ SCALES: dict[str, Scale] = {
     # CI: every part, every scheme, tiny; learns nothing.
     "smoke": Scale("smoke", {"s1": 2, "s2": 2, "s3": 2}, s2_sizes=(1, 2), s3_size=3,
                    note="preset=smoke: 300 s routes, 2x32 nets; exercises the study, learns nothing"),
-    # This machine (2 cores): the quick preset's learner on 2,500 s routes, the fleet sizes that carry
-    # the claims. docs/results.md gives the wall time measured for each part.
-    # S1 and S3 drive half-length routes (1,250 s, two updates each), S2 the quick preset's 2,500 s.
-    "study": Scale("quick", {"s1": 12, "s2": 14, "s3": 24}, s2_sizes=(1, 5, 10), s3_size=6,
+    # This machine (2 cores): the quick preset's learner, 30 training routes of 1,250 s in every part
+    # (two updates per route: 60 updates, where the quick preset's 20-route runs peak), the fleet sizes
+    # that carry the claims. docs/results.md gives the wall time measured for each part.
+    "study": Scale("quick", {"s1": 30, "s2": 30, "s3": 30}, s2_sizes=(1, 5, 10), s3_size=6,
                    part_overrides={p: ("scenario.route_length_s=1250", "fleet.update_interval_s=625")
-                                   for p in ("s1", "s3")},
-                   note="preset=quick (20 batches of 512 per update, 3x128 nets); S2 2,500 s routes, "
-                        "S1 and S3 1,250 s",
+                                   for p in ("s1", "s2", "s3", "ablation")},
+                   note="preset=quick (20 batches of 512 per update, 3x128 nets), 30 routes of 1,250 s",
                    # 35-40 s per route for 5 vehicles, two runs side by side (benchmarks/learning.py, Dec 2026)
                    cpu_s_per_vehicle_route=7.5),
     # The paper's Appendix B and its route counts; for a cluster.
@@ -74,13 +73,15 @@ SCALES: dict[str, Scale] = {
                    note="preset=paper: the paper's Appendix B and route counts"),
 }
 PARTS = ("s1", "s2", "s3", "ablation")
-# The ablations the paper lacks (issue "The paper's study"), shared learning on Scenario II at N = 5,
-# each against the plain shared run of the same seed: no free band around the group policy
-# (eps_g = 0, the plain Eq. (agent); docs/learner.md, item 7), and the group policy distilled
-# without advantage weighting (zeta = 1).
-ABLATIONS: dict[str, tuple[str, ...]] = {
-    "eps_g0": ("agent.group_kl_tolerance_discrete=0", "agent.group_kl_tolerance_continuous=0"),
-    "zeta1": ("sharing.advantage_weighting=false",),
+# The ablations the paper lacks (issue "The paper's study"), on Scenario II at N = 5, each against the
+# plain run of the same scheme and seed: no free band around the group policy (eps_g = 0, the plain
+# Eq. (agent)), the group policy distilled without advantage weighting (zeta = 1), and the
+# paper-faithful learner, without the anchor trust region (ours, not the paper's), for both schemes.
+ABLATIONS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "eps_g0": ("shared", ("agent.group_kl_tolerance_discrete=0", "agent.group_kl_tolerance_continuous=0")),
+    "zeta1": ("shared", ("sharing.advantage_weighting=false",)),
+    "anchor0": ("shared", ("agent.anchor_kl_continuous=0", "agent.anchor_kl_discrete=0")),
+    "anchor0-ind": ("individual", ("agent.anchor_kl_continuous=0", "agent.anchor_kl_discrete=0")),
 }
 ALL_SCHEMES = ("individual", "shared", "impala", "modified_impala")
 
@@ -116,7 +117,7 @@ def study_runs(scale: Scale, parts: Sequence[str] = PARTS, seeds: Sequence[int] 
     - s2: s2_suburban, individual and shared at every size of the scale, modified IMPALA at the largest
       (the claim "sits between" is made at N = 10);
     - s3: s3_adaptation, individual, shared and modified IMPALA at the scale's S3 size;
-    - ablation: s2_suburban, shared at N = 5 with each of ABLATIONS (compare with the s2 shared run)."""
+    - ablation: s2_suburban at N = 5 with each of ABLATIONS (compare with the s2 run of its scheme)."""
     unknown = [p for p in parts if p not in PARTS]
     if unknown:
         raise ConfigError(f"parts={list(parts)!r}: expected some of {list(PARTS)}")
@@ -134,8 +135,9 @@ def study_runs(scale: Scale, parts: Sequence[str] = PARTS, seeds: Sequence[int] 
                      for s in ("individual", "shared", "modified_impala")]
         if "ablation" in parts:
             n = 5 if 5 in scale.s2_sizes else max(scale.s2_sizes)
-            runs += [StudyRun("ablation", "s2_suburban", "shared", n, seed, scale.routes["s2"], extra=o, variant=v)
-                     for v, o in ABLATIONS.items()]
+            runs += [StudyRun("ablation", "s2_suburban", scheme, n, seed, scale.routes["s2"], extra=o,
+                              variant=v.removesuffix("-ind"))
+                     for v, (scheme, o) in ABLATIONS.items()]
     # Seeds innermost would finish one configuration's seeds first; seeds outermost (this order) gives
     # a complete first seed of every part early, so a stopped study already says something.
     return runs
@@ -180,6 +182,22 @@ def train_command(run: StudyRun, scale: Scale, run_dir: Path, ray_mode: str) -> 
     return cmd
 
 
+def cost_table(runs: Sequence[StudyRun], scale: Scale) -> list[str]:
+    """Per part: runs, vehicle-routes, the route length, the measured CPU s per vehicle-route (scaled to
+    the part's route length) and the estimated CPU hours, as aligned text lines."""
+    lines = [f"{'part':<9}{'runs':>6}{'vehicle-routes':>16}{'route s':>9}{'CPU s / vehicle-route':>23}{'CPU h':>8}"]
+    for part in PARTS:
+        rs = [r for r in runs if r.part == part]
+        if not rs:
+            continue
+        vr = sum(r.fleet_size * r.routes for r in rs)
+        cpu = sum(scale.cost_cpu_s(r) or 0.0 for r in rs)
+        length = next((float(o.split("=", 1)[1]) for o in scale.part_overrides.get(part, ())
+                       if o.startswith("scenario.route_length_s=")), scale.route_length_s)
+        lines.append(f"{part:<9}{len(rs):>6}{vr:>16}{length:>9.0f}{cpu / vr:>23.2f}{cpu / 3600:>8.2f}")
+    return lines
+
+
 def run_study(runs: Sequence[StudyRun], scale: Scale, scale_name: str, outputs: Path, results: Path,
               ray_mode: str = "local", jobs: int = 1, dry_run: bool = False, log=print) -> int:
     """Run every unfinished run, `jobs` at a time, in the order given; returns 0, or the exit status
@@ -191,6 +209,8 @@ def run_study(runs: Sequence[StudyRun], scale: Scale, scale_name: str, outputs: 
         f"{len(todo)} to run, {jobs} at a time; results in {res_root}")
     costs = [scale.cost_cpu_s(r) for r in todo]
     if todo and None not in costs:
+        for line in cost_table(todo, scale):
+            log(line)
         cpu_h = sum(costs) / 3600
         log(f"estimated {cpu_h:.1f} CPU hours, about {cpu_h / jobs:.1f} h of wall time with {jobs} at a time "
             "(from the measured cost per vehicle-route on a 2-core machine)")

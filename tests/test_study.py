@@ -18,21 +18,25 @@ def test_the_study_has_every_run_the_claims_need_once():
     runs = study_runs(scale)
     names = [r.name for r in runs]
     assert len(names) == len(set(names))
-    per_seed = 2 * 4 + (2 * len(scale.s2_sizes) + 1) + 3 + 2  # S1: 2 scenarios x 4 schemes; S2; S3; 2 ablations
+    per_seed = 2 * 4 + (2 * len(scale.s2_sizes) + 1) + 3 + 4  # S1: 2 scenarios x 4 schemes; S2; S3; 4 ablations
     assert len(runs) == 3 * per_seed
     s2 = [r for r in runs if r.part == "s2" and r.seed == 0]
     assert {(r.scheme, r.fleet_size) for r in s2} == (
         {(s, n) for s in ("individual", "shared") for n in scale.s2_sizes}
         | {("modified_impala", max(scale.s2_sizes))})
-    assert all(r.routes == scale.routes[{"ablation": "s2"}.get(r.part, r.part)] for r in runs)
-    # the half-length routes of S1 and S3 reach their overrides, S2 keeps the preset's
-    s1 = next(r for r in runs if r.part == "s1").overrides(scale)
-    assert "scenario.route_length_s=1250" in s1 and "preset=quick" in s1
-    assert not any(o.startswith("scenario.route_length_s") for o in s2[0].overrides(scale))
+    assert all(r.routes == scale.routes[{"ablation": "s2"}.get(r.part, r.part)] >= 30 for r in runs)
+    # every part drives the scale's 1,250 s routes, the ablations as the S2 runs they are compared with
+    for part in ("s1", "s2", "s3", "ablation"):
+        o = next(r for r in runs if r.part == part).overrides(scale)
+        assert "scenario.route_length_s=1250" in o and "preset=quick" in o, part
     assert [r.part for r in study_runs(scale, ["s3"], [4])] == ["s3"] * 3
     ablation = [r for r in runs if r.part == "ablation" and r.seed == 0]
-    assert [r.name for r in ablation] == ["s2_suburban/shared-eps_g0_n5_s0", "s2_suburban/shared-zeta1_n5_s0"]
+    assert [r.name for r in ablation] == ["s2_suburban/shared-eps_g0_n5_s0", "s2_suburban/shared-zeta1_n5_s0",
+                                          "s2_suburban/shared-anchor0_n5_s0", "s2_suburban/individual-anchor0_n5_s0"]
     assert "variant=zeta1" in ablation[1].overrides(scale) and "sharing.advantage_weighting=false" in ablation[1].overrides(scale)
+    # the paper-faithful pair: the anchor trust region off for both schemes
+    for r in ablation[2:]:
+        assert {"agent.anchor_kl_continuous=0", "agent.anchor_kl_discrete=0", "variant=anchor0"} <= set(r.overrides(scale))
 
 
 def test_unknown_parts_and_bad_flags_are_refused(capsys):
