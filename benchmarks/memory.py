@@ -3,7 +3,7 @@
 Each figure is measured in a fresh Python process (`ru_maxrss`, the peak resident set), so none
 inherits another's allocations:
 
-- vehicle: what a vehicle actor holds at paper scale (docs/DESIGN.md scales): the environment, an
+- vehicle: what a vehicle actor holds at paper scale (conf/preset/paper.yaml): the environment, an
   MPO learner with 3x256 networks, target networks, anchor and group policy, Adam states, and a
   replay buffer filled to its 300,000-transition capacity, with the sample pass as the fleet runs
   it at paper scale (`auto`: bf16 where the CPU has AMX; the compiled ELU unless --elu eager), after

@@ -8,8 +8,10 @@ Contract used by the learner, the group-policy regression and the fleet:
 - `PolicyNet(obs) -> (mean [B, n_cont], std [B, n_cont], logits [B, n_disc])`, the Gaussian
   in the *normalised* continuous action space [-1, 1]^n_cont.
 - `CriticNet(obs, a_cont [B, n_cont], a_disc_onehot [B, n_disc]) -> q [B]`.
-Both are plain `nn.Module`s of parameters only, so `torch.func.stack_module_state` and
-`functional_call` can evaluate N of them in one batched pass.
+Both are plain `nn.Module`s whose whole state is their state dict (parameters, and buffers such as the
+observation normalisation and the gear-action mask index), so the coordinator stacks N agents' state
+dicts and runs one template network with each agent's slice through `torch.func.functional_call`,
+one agent per call (fleet_ray/sharing/batched.py).
 """
 from __future__ import annotations
 

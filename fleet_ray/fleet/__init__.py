@@ -1,4 +1,4 @@
-"""The fleet: vehicles, the coordinator, the four schemes, serial and Ray runners."""
+"""The fleet: vehicles, the coordinator, the five schemes (fleet_ray/schemes.py), serial and Ray runners."""
 from fleet_ray.fleet.run import run
 
 __all__ = ["run"]

@@ -1,6 +1,6 @@
 """The Ray runner: the only place Vehicle and Coordinator become actors.
 
-Exchange is asynchronous (DESIGN.md "Distribution"): vehicles push what their scheme shares
+Exchange is asynchronous (docs/fleet.md, "Asynchronous exchange on Ray"): vehicles push what their scheme shares
 after each update (fire-and-forget), the coordinator distils with whatever has arrived and
 publishes each group-policy version once with `ray.put`; vehicles fetch the newest version's
 reference and pull the weights only when the version changed. Vehicle actors restart after a

@@ -1,4 +1,4 @@
-"""Typed configuration of a scenario's route sets (paper Section 4.3, DESIGN.md table)."""
+"""Typed configuration of a scenario's route sets (paper Section 4.3; the scenarios: docs/routes.md, "Scenarios")."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field

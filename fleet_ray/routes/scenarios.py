@@ -1,4 +1,4 @@
-"""The paper's route scenarios (Section 4.3, DESIGN.md table): training sets and evaluation routes.
+"""The paper's route scenarios (Section 4.3; docs/routes.md, "Scenarios"): training sets and evaluation routes.
 
 | scenario | training set per vehicle | evaluation route |
 |---|---|---|
