@@ -92,8 +92,7 @@ class RayConfig:
     max_restarts: int = 3
     # mode=local only. false (default): the embedded runtime records no metrics and its agent samples
     # the processes once a minute, not every 5 s: nothing shows them without a dashboard, and they cost
-    # about half a point of a 10-vehicle fleet's CPU (docs/fleet.md, "Overhead"). true: Ray's defaults (for a
-    # Prometheus that scrapes a local run).
+    # CPU (docs/fleet.md, "Overhead"). true: Ray's defaults (for a Prometheus that scrapes a local run).
     local_metrics: bool = False
 
     def __post_init__(self) -> None:

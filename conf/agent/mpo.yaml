@@ -8,9 +8,8 @@ num_action_samples: 10  # M
 replay_capacity: 100000
 min_replay_size: 256
 # The M-sample target-critic pass with bf16 hidden layers where the hardware multiplies bf16 natively
-# (AMX, AVX512-BF16, CUDA): 0.59x the paper-scale update time, no change of the learning benchmark over
-# 3 seeds (docs/learner.md, "Speed"). The library default is float32: on Pendulum-v1, whose Q-values are
-# ~20x larger, bf16 ended lower in 3 of 3 seeds (benchmarks/dtype_learning.py).
+# (AMX, AVX512-BF16, CUDA); the library default is float32 (docs/learner.md, "Speed" and "Defaults and why").
 sample_eval_dtype: auto
-# Gear E-step by enumeration of the 3 gear actions at the mean torque (docs/learner.md, "Learning that pays off").
+# Gear E-step by enumeration of the 3 gear actions at the target policy's mean torque
+# (docs/learner.md, "The gear E-step"); the library default is the paper's joint samples.
 discrete_estep: exact

@@ -26,10 +26,10 @@ agent:
   replay_capacity: 300000
   min_replay_size: 3072
   bc_critic_steps: 1000  # critic warm-up (cached with the clone): 1,000 x 3,072 samples
-  bc_critic_ensemble: 3  # 3 warmed-up critics, distilled to their mean (docs/learner.md, item 9)
-  anchor_kl_discrete: 1.0  # the gear anchor's bound around the clone (docs/learner.md, item 10)
-  # The bf16 sample passes' ELUs as one compiled kernel: 0.86-0.91x the update time at this scale, for
-  # 3-4 CPU s of compilation and 50-80 MB per process, paid back within a few updates (docs/learner.md, "Speed").
+  bc_critic_ensemble: 3  # 3 warmed-up critics, distilled to their mean (docs/learner.md, "Critic warm-up")
+  anchor_kl_discrete: 1.0  # the gear anchor's bound around the clone (docs/learner.md, "The anchor")
+  # The bf16 sample passes' ELUs as one compiled kernel: on at this scale only, where its compilation per
+  # process pays back (docs/learner.md, "Defaults and why").
   fused_elu: true
 sharing:
   beta: 0.8
@@ -43,4 +43,4 @@ fleet:
   size: 5
   num_routes: 100
   update_interval_s: 2500.0
-bc_steps: 60000  # clone data and warm-up rollouts: about 18 episodes, not 6 (docs/learner.md, item 9)
+bc_steps: 60000  # clone data and warm-up rollouts, about 18 episodes (docs/learner.md, "Critic warm-up")

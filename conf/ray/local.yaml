@@ -2,5 +2,5 @@
 mode: local
 address: ""
 # false: no metrics recorded and the agent's process sampling once a minute (nothing shows them without a
-# dashboard; about half a point of a 10-vehicle fleet's CPU, docs/fleet.md "Overhead"). true: Ray's defaults.
+# dashboard; docs/fleet.md, "Overhead"). true: Ray's defaults.
 local_metrics: false

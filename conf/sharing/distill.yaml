@@ -4,8 +4,6 @@ regression_iterations: 50
 states_per_agent: 512  # B states each vehicle sends
 num_action_samples: 10  # M actions for V_i(s)
 minibatch_size: 512
-# V_i(s) of Eq. (value) from the agent's own policy, not uniform over the action space (the paper's reading):
-# with uniform actions the advantage weights' effective sample size was 0.02-0.8 % of the pooled states,
-# the group policy was fitted to a handful of states and pulled every vehicle's torque by up to 1.7 nats
-# (docs/sharing.md, "Advantage weights"). The dataclass default stays the paper's "uniform".
+# V_i(s) of Eq. (value) from the agent's own policy (V^pi), not uniform over the action space as the paper
+# reads and the dataclass default keeps (docs/sharing.md, "Advantage weights").
 value_action_sampling: policy

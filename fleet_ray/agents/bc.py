@@ -195,7 +195,7 @@ def warm_critic(weights: dict[str, torch.Tensor], cfg: MPOConfig, make_env: Call
 
     Why (docs/learner.md, "Critic warm-up"): a fresh critic needs ~1/(tau_c (1 - gamma^T)) ~ 1,700
     steps before its values mean anything, and a policy that follows it earlier follows noise. Why
-    the ensemble (docs/learner.md, item 9): one warmed-up critic's gear-action gaps are dominated by
+    the ensemble (the same section): one warmed-up critic's gear-action gaps are dominated by
     the noise of its initialisation and of its few episodes, and every vehicle of a fleet starts
     from that one critic."""
     from fleet_ray.agents.learner import MPOLearner, cpu_copy

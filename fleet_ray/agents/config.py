@@ -24,7 +24,7 @@ class MPOConfig:
     epsilon_stddev: float = 0.001  # epsilon_sigma
     epsilon_discrete: float = 0.1  # epsilon_d
     # Gear E-step: "sampled" (the joint samples, paper/Neunert et al.) or "exact" (every gear action at the
-    # target policy's mean torque; docs/learner.md).
+    # target policy's mean torque; docs/learner.md, "The gear E-step").
     discrete_estep: str = "sampled"
     tau_critic: float = 0.01  # tau_c: target-critic Polyak rate per critic step
     tau_actor: float = 0.95  # tau_a: target-policy retention per policy step, rate 1 - tau_a (docs/learner.md)
@@ -35,10 +35,10 @@ class MPOConfig:
     # How the group KL enters the policy loss: "band" (lambda * max(0, KL - eps_g) per part) or "penalty"
     # (lambda_d KL_d + lambda_c times the mean part of the torque KL, always acting; the tolerances unused).
     group_kl_form: str = "band"
-    # Trust region around the starting policy (the anchor; docs/learner.md): E KL(pi_0 || pi) per part.
+    # Trust region around the starting policy (docs/learner.md, "The anchor"): E KL(pi_0 || pi) per part.
     # 0 switches a part's bound off (the paper's plain MPO).
-    anchor_kl_continuous: float = 0.001  # 0.005 before item 6 of docs/learner.md "Learning that pays off"
-    anchor_kl_discrete: float = 0.3
+    anchor_kl_continuous: float = 0.001  # eps_ac: bound of the torque part
+    anchor_kl_discrete: float = 0.3  # eps_ad: bound of the gear part
     init_alpha_anchor: float = 1.0
     init_temperature: float = 1.0  # eta_c, eta_d at start
     init_alpha_mean: float = 1.0  # Lagrange multipliers at start (Acme defaults)
@@ -51,8 +51,8 @@ class MPOConfig:
     # Critic warm-up: critic-only (policy-evaluation) steps on the clone's own rollouts before any
     # vehicle starts learning; cached with the clone (docs/learner.md, "Critic warm-up"). 0 = off.
     bc_critic_steps: int = 3000
-    # Critic warm-up: K critics warmed up on the same rollouts, the first regressed onto their mean
-    # (one critic's gear-action gaps are mostly its optimisation noise; docs/learner.md, item 9). 1 = one.
+    # Critic warm-up: K critics warmed up on the same rollouts, the first regressed onto their mean (one
+    # critic's gear-action gaps are mostly its optimisation noise; docs/learner.md, "Critic warm-up"). 1 = one.
     bc_critic_ensemble: int = 1
     replay_capacity: int = 300_000
     min_replay_size: int = 256
@@ -60,15 +60,14 @@ class MPOConfig:
     device: str = "cpu"
     # The M-sample target-critic pass (the dominant cost): its hidden layers in "bfloat16" (AMX / tensor
     # cores; the first layer, the last activation and the Q head stay float32), "float32", or "auto" =
-    # bfloat16 where the hardware multiplies bf16 natively, else float32. float32 here; the fleet's
-    # conf/agent/mpo.yaml sets auto (docs/learner.md, "Speed": bf16 ended lower on Pendulum-v1 in 3 of 3
-    # seeds, not on the powertrain).
+    # bfloat16 where the hardware multiplies bf16 natively, else float32. float32 here, for tasks other than
+    # the powertrain; the fleet's conf/agent/mpo.yaml sets auto (docs/learner.md, "Defaults and why").
     sample_eval_dtype: str = "float32"
-    # ... and runs in chunks of at most this many (state, action) pairs (peak memory; docs/learner.md).
+    # ... and runs in chunks of at most this many (state, action) pairs (peak memory; docs/learner.md, "Memory").
     sample_eval_chunk_rows: int = 4096
-    # With bf16 hidden layers, the sample passes' ELUs as one compiled kernel (exp in float32, not expm1):
-    # 0.86-0.91x the paper-scale update time, for 3-4 CPU s of compilation and 50-80 MB per process
-    # (docs/learner.md, "Speed"). On in preset=paper, where it pays back within a few updates.
+    # With bf16 hidden layers, the sample passes' ELUs as one compiled kernel (exp in float32, not expm1).
+    # Each process pays its compilation in CPU time and memory: off here, on in preset=paper, where it
+    # pays back (docs/learner.md, "Defaults and why").
     fused_elu: bool = False
     torch_threads: int = 1
 

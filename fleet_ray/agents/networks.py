@@ -189,14 +189,15 @@ def reduced_precision_elu(x: torch.Tensor, out_dtype: torch.dtype | None = None)
     sharing.fused_elu): one fused, vectorised kernel, its result in out_dtype (default: x's dtype; float32
     for the torso's last ELU, whose output feeds the float32 heads: after_first_layer).
 
-    Eager ELU computes expm1, which runs 4x slower than exp on a CPU (3,584 x 256 values, 2 threads:
-    0.55 against 0.13 ms), and it is a third of the bf16 sample pass (docs/learner.md, "Speed").
+    Eager ELU computes expm1, which runs several times slower than exp on a CPU and is a large share of
+    the bf16 sample pass (docs/learner.md, "Speed").
     exp(x) - 1 in float32 has an absolute error of at most 1.2e-7, below half a bf16 step of the result
     wherever |x| > 6e-5: rounded to bf16 it equals F.elu's result there, and it is within 1.2e-7 of it
     below (tested over every bf16 value in [-20, 20]). torch.compile fuses the cast, the exp, the select
     and the cast back into one pass over the values, compiled once per process and output dtype (dynamic
-    shapes): 3-4 CPU s even with inductor's on-disk cache warm, and 50-80 MB of resident memory, which is
-    why it is opt-in. Where it cannot compile (no C++ compiler), it logs why once and falls back to F.elu."""
+    shapes); the compilation costs each process CPU time and resident memory, which is why it is opt-in
+    (docs/learner.md, "Defaults and why"). Where it cannot compile (no C++ compiler), it logs why once and
+    falls back to F.elu."""
     global _fused_elu
     out_dtype = x.dtype if out_dtype is None else out_dtype
     if _fused_elu is None:
@@ -282,7 +283,7 @@ def set_afterstate_features(net: nn.Module, index: list[list[int]], offset: list
     For the powertrain (fleet_ray.env.environment.AFTERSTATE_FEATURES) the block is the gear and the
     engine speed the gear action leads to and whether it shifts: Q(s, up) is then learned from the
     same inputs as staying in the higher gear at that speed, which the data holds far more of than
-    the rare exploratory upshifts (docs/learner.md, "Afterstate critic inputs")."""
+    the rare exploratory upshifts (docs/learner.md, "What the critic sees, and what the gear head may do")."""
     f = len(index)
     with torch.no_grad():
         net.afterstate_index.fill_(-1)

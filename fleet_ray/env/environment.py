@@ -2,9 +2,10 @@
 
 Observation [V, A, A_des, gear, A_des(t-1), gear(t-1)] (the paper's state), followed by five
 deterministic functions of it that a truck's controller reads anyway (docs/learner.md, "What the
-networks see"): the engine speed in the current gear, one gear up and one gear down [rpm, from the
-wheel speed, 0 where the gear does not exist, capped at RPM_OBS_MAX], and whether an upshift and a
-downshift are operable now (1/0). Action (wheel torque [N*m], gear-change index 0/1/2 = -1/0/+1). Each step of dt seconds:
+critic sees, and what the gear head may do"): the engine speed in the current gear, one gear up
+and one gear down [rpm, from the wheel speed, 0 where the gear does not exist, capped at
+RPM_OBS_MAX], and whether an upshift and a downshift are operable now (1/0).
+Action (wheel torque [N*m], gear-change index 0/1/2 = -1/0/+1). Each step of dt seconds:
 1. the gear change is applied if it keeps the gear in 1..10 and the engine speed in
    [idle, governed] (after an upshift: at least the upshift floor, 900 rpm) and does not reverse
    the last shift within 3 s (else ignored); at the rev
