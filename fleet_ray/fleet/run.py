@@ -20,6 +20,7 @@ from fleet_ray.env.oem import SHIPPED, tuned_calibration
 from fleet_ray.fleet.checkpoint import CheckpointDir
 from fleet_ray.fleet.coordinator import Coordinator
 from fleet_ray.fleet.outputs import REFERENCE_CONTROLLERS, RunOutputs, summary_table
+from fleet_ray.fleet.run_folder import RunLock, check_resume_config
 from fleet_ray.fleet.serial import run_serial
 from fleet_ray.fleet.vehicle import Vehicle
 from fleet_ray.routes import build_scenario
@@ -97,15 +98,29 @@ def reference_figures(cfg: RunConfig, route, run_dir: Path) -> dict[str, Any]:
 
 
 def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
-    """Train the fleet per cfg (serial, local Ray or cluster); write the run folder; return the summary."""
+    """Train the fleet per cfg (serial, local Ray or cluster); write the run folder; return the summary.
+
+    The folder is held for the run (run.lock; a second run there is refused while this one lives), and
+    a resume whose config changes results is refused (config.json; fleet_ray.fleet.run_folder)."""
     run_dir = Path(run_dir)
+    created = not run_dir.exists()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        with RunLock(run_dir):
+            return _run(cfg, run_dir, quiet)
+    finally:
+        if created and run_dir.is_dir() and not any(run_dir.iterdir()):  # refused: leave nothing behind
+            run_dir.rmdir()
+
+
+def _run(cfg: RunConfig, run_dir: Path, quiet: bool) -> dict[str, Any]:
     ckpt_root = run_dir / "checkpoints"
     has_ckpt = ckpt_root.exists() and any(ckpt_root.rglob("ckpt_*.pt"))
     if has_ckpt and not cfg.resume:
         raise ConfigError(f"run_dir={str(run_dir)!r}: expected a fresh folder; it holds checkpoints of an earlier "
                           "run (pass resume=true to continue it)")
     scenario = build_scenario(cfg.scenario, cfg.fleet.size)  # bad route files fail here, before anything is written
-    run_dir.mkdir(parents=True, exist_ok=True)
+    check_resume_config(cfg, run_dir)  # refuses a resume that would mix two runs; records config.json
     if cfg.ray.mode == "serial" or cfg.ray.mode == "local":
         torch.set_num_threads(cfg.agent.torch_threads)
     start = initial_policy(cfg)
