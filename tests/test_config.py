@@ -1,6 +1,7 @@
 """The Hydra config tree: every group composes into a valid RunConfig; bad overrides fail at start-up."""
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -9,11 +10,14 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException, MissingConfigException
+from omegaconf import OmegaConf
 from omegaconf.errors import ConfigAttributeError, ValidationError
 
 import fleet_ray.train as train
+from fleet_ray.agents.config import MPOConfig
 from fleet_ray.config import SCHEMES, RunConfig
 from fleet_ray.routes.config import SCENARIOS
+from fleet_ray.sharing.config import SharingConfig
 from fleet_ray.validation import ConfigError
 
 CONF = Path(train.CONF_DIR)
@@ -32,6 +36,87 @@ def _compose(*overrides: str) -> RunConfig:
     extra = [f"scenario.route_files=[{EXAMPLE_ROUTE}]"] if "scenario=files" in overrides else []
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         return train.to_run_config(compose("config", overrides=[*overrides, *extra]))
+
+
+# ----- where each value lives (docs/usage.md, "Where a default lives") --------------------------------
+# The dataclasses hold the library defaults, conf/<group>/*.yaml the fleet's, a preset only what differs
+# at its scale. The tests below read each value from the file that sets it, never a copy of it.
+PRESETS = (None, "smoke", "quick", "paper")
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    """{dotted key: leaf} of a nested mapping (lists are leaves)."""
+    out = {}
+    for k, v in tree.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _conf_file(rel: str) -> dict:
+    """{dotted key of RunConfig: value} that conf/<rel> sets (a group file is placed under its group
+    unless it is `@package _global_`; Hydra's own keys are left out)."""
+    path = CONF / rel
+    if not path.is_file():
+        return {}
+    tree = OmegaConf.to_container(OmegaConf.load(path))
+    tree.pop("defaults", None), tree.pop("hydra", None)
+    group = rel.split("/")[0] if "/" in rel and "@package _global_" not in path.read_text() else ""
+    return _flat(tree, f"{group}." if group else "")
+
+
+def _setters(key: str) -> list[str]:
+    """The files under conf/ that set dotted `key`."""
+    return sorted(p.relative_to(CONF).as_posix() for p in CONF.rglob("*.yaml")
+                  if key in _conf_file(p.relative_to(CONF).as_posix()))
+
+
+def _layers(preset, scenario: str, algo: str) -> list[dict]:
+    """What each file `config` composes for these choices sets, bottom to top (conf/config.yaml's
+    defaults list, above the schema's dataclass defaults)."""
+    chosen = {"scenario": scenario, "algo": algo, "preset": preset,
+              "optional preset_scenario": f"{preset}_{scenario}" if preset else None}
+    files = []
+    for entry in OmegaConf.to_container(OmegaConf.load(CONF / "config.yaml"))["defaults"]:
+        if entry == "_self_":
+            files.append("config.yaml")
+        elif isinstance(entry, dict):
+            (group, option), = entry.items()
+            option = chosen.get(group, option)
+            if option is not None:
+                files.append(f"{group.removeprefix('optional ')}/{option}.yaml")
+    return [_conf_file(rel) for rel in files]
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_every_value_comes_from_the_one_layer_that_sets_it(preset):
+    """The composed config is the dataclasses' defaults with each file's keys laid over them, bottom to
+    top: a value is the top-most layer's that sets it, and the library default where none does."""
+    for scenario, algo in [(s, "shared") for s in SCENARIOS] + [("s2_suburban", a) for a in SCHEMES]:
+        expected = _flat(dataclasses.asdict(RunConfig()))
+        for layer in _layers(preset, scenario, algo):
+            expected.update(layer)
+        overrides = [f"scenario={scenario}", f"algo={algo}", *([f"preset={preset}"] if preset else [])]
+        composed = _flat(dataclasses.asdict(_compose(*overrides)))
+        if scenario == "files":  # the example route file _compose adds on the command line
+            expected["scenario.route_files"] = composed["scenario.route_files"]
+        assert composed == expected, (preset, scenario, algo)
+
+
+@pytest.mark.parametrize("preset", [p for p in PRESETS if p])
+def test_a_preset_sets_only_what_differs_at_its_scale(preset):
+    """A preset key whose value the composition already has without the preset (in every scenario) is a
+    second home for that default: it is left out. Likewise a preset_scenario key the preset already has."""
+    below = {scen: _flat(dataclasses.asdict(_compose(f"scenario={scen}"))) for scen in SCENARIOS}
+    own = _conf_file(f"preset/{preset}.yaml")
+    restated = [key for key, value in own.items() if all(below[scen][key] == value for scen in SCENARIOS)]
+    assert restated == [], f"conf/preset/{preset}.yaml restates the defaults of {restated}"
+    for scen in SCENARIOS:
+        without = {**below[scen], **own}
+        restated = [k for k, v in _conf_file(f"preset_scenario/{preset}_{scen}.yaml").items() if without[k] == v]
+        assert restated == [], f"conf/preset_scenario/{preset}_{scen}.yaml restates {restated}"
 
 
 def test_groups_cover_the_schemes_scenarios_and_presets():
@@ -70,10 +155,10 @@ def test_defaults_are_a_short_shared_run_on_local_ray():
 
 def test_smoke_preset_is_tiny():
     cfg = _compose("preset=smoke")
-    assert cfg.agent.hidden_sizes == [32, 32] and cfg.agent.batch_size == 64 and cfg.agent.num_batches == 2
-    assert cfg.agent.num_action_samples == 4 and cfg.sharing.num_action_samples == 4
-    assert cfg.sharing.regression_iterations == 10 and cfg.sharing.states_per_agent == 64
-    assert (cfg.fleet.size, cfg.fleet.num_routes) == (2, 2)
+    assert max(cfg.agent.hidden_sizes) <= 32 and cfg.agent.batch_size * cfg.agent.num_batches <= 128
+    assert cfg.agent.num_action_samples <= 4 and cfg.sharing.num_action_samples <= 4
+    assert cfg.sharing.regression_iterations <= 10 and cfg.sharing.states_per_agent <= 64
+    assert cfg.fleet.size * cfg.fleet.num_routes <= 4
     assert 200 <= cfg.scenario.route_length_s <= 400 and 100 <= cfg.fleet.update_interval_s <= 200
     assert _compose("preset=smoke", "scenario=s3_adaptation").fleet.size == 3  # one vehicle per route type
 
@@ -121,11 +206,15 @@ def test_bad_values_raise_typed_errors_in_process():
         _compose("variant=a/b")
 
 
-def test_the_group_kl_keeps_the_papers_free_band_and_a_variant_composes():
-    """eps_g = 0.05 (Appendix B) stays the default: round 7 measured 0 worse on the hold-out route
-    (docs/learner.md, item 7)."""
-    cfg = _compose("preset=quick")
-    assert (cfg.agent.group_kl_tolerance_discrete, cfg.agent.group_kl_tolerance_continuous) == (0.05, 0.05)
+def test_the_group_kl_keeps_the_librarys_free_band_and_a_variant_composes():
+    """The free band eps_g around the group policy is MPOConfig's, at every scale: no file of the
+    config tree sets it (docs/learner.md, "The Appendix B symbols the paper does not define")."""
+    for key in ("agent.group_kl_tolerance_discrete", "agent.group_kl_tolerance_continuous"):
+        assert _setters(key) == [], key
+    for preset in PRESETS:
+        cfg = _compose(*([f"preset={preset}"] if preset else []))
+        assert (cfg.agent.group_kl_tolerance_discrete, cfg.agent.group_kl_tolerance_continuous) == (
+            MPOConfig().group_kl_tolerance_discrete, MPOConfig().group_kl_tolerance_continuous), preset
     assert _compose("variant=eps_g0").variant == "eps_g0"
 
 
@@ -182,32 +271,30 @@ def test_unknown_keys_are_refused_however_they_were_added():
                                "hydra/job_logging=disabled"])
 
 
-def test_the_fleet_runs_the_sample_pass_at_auto_and_the_library_stays_float32():
-    """conf/agent/mpo.yaml picks bf16 where the hardware has it; MPOConfig's own default stays float32
-    (docs/learner.md, "Speed": bf16 ended lower on Pendulum-v1 in 3 of 3 seeds)."""
-    from fleet_ray.agents import MPOConfig
+def test_the_fleet_picks_the_sample_pass_dtype_at_every_scale_and_the_library_keeps_its_own():
+    """The sample pass's dtype is a fleet default (conf/agent/mpo.yaml), not a scale's, and differs from
+    MPOConfig's (docs/learner.md, "Defaults and why")."""
+    assert _setters("agent.sample_eval_dtype") == ["agent/mpo.yaml"]
+    fleet = _conf_file("agent/mpo.yaml")["agent.sample_eval_dtype"]
+    assert fleet != MPOConfig().sample_eval_dtype
+    assert _compose("preset=paper").agent.sample_eval_dtype == fleet
 
-    assert _compose().agent.sample_eval_dtype == "auto"
-    assert _compose("preset=paper").agent.sample_eval_dtype == "auto"
-    assert MPOConfig().sample_eval_dtype == "float32"
 
-
-def test_the_fleet_takes_the_group_value_from_the_agent_policy_and_the_library_stays_uniform():
-    """conf/sharing/distill.yaml sets V_i(s) of Eq. (value) from the agents' own policies: with uniform
-    actions the advantage weights kept 0.02-0.8 % of the pooled states (docs/sharing.md, "Advantage
-    weights"); SharingConfig's own default stays the paper's uniform sampling."""
-    from fleet_ray.sharing import SharingConfig
-
-    assert _compose().sharing.value_action_sampling == "policy"
-    assert _compose("preset=paper").sharing.value_action_sampling == "policy"
-    assert _compose("algo=modified_impala").sharing.value_action_sampling == "policy"
-    assert SharingConfig().value_action_sampling == "uniform"
+def test_the_fleet_takes_the_group_value_from_its_own_default_and_the_library_keeps_the_papers():
+    """Where V_i(s) of Eq. (value) draws its actions is a fleet default (conf/sharing/distill.yaml: from
+    the agents' own policies), for every scheme and scale; SharingConfig keeps the paper's reading
+    (docs/sharing.md, "Advantage weights")."""
+    assert _setters("sharing.value_action_sampling") == ["sharing/distill.yaml"]
+    fleet = _conf_file("sharing/distill.yaml")["sharing.value_action_sampling"]
+    assert fleet != SharingConfig().value_action_sampling
+    assert _compose("preset=paper").sharing.value_action_sampling == fleet
+    assert _compose("algo=modified_impala").sharing.value_action_sampling == fleet
 
 
 def test_the_starting_point_takes_its_own_seed_when_given(monkeypatch):
     """bc_seed (null = the run seed) chooses the seed of the clone and its warmed-up critic, so fleets of
-    different run seeds can start from one starting point (docs/learner.md, item 9); a negative one
-    is refused naming the key."""
+    different run seeds can start from one starting point (docs/learner.md, "Behaviour cloning"); a
+    negative one is refused naming the key."""
     import importlib
 
     run_mod = importlib.import_module("fleet_ray.fleet.run")  # the package's `run` is the function
@@ -222,45 +309,37 @@ def test_the_starting_point_takes_its_own_seed_when_given(monkeypatch):
         _compose("agent.bc_critic_ensemble=0")
 
 
-def test_the_quick_and_paper_presets_start_from_an_ensemble_critic_on_60000_steps():
-    """Round 9 (docs/learner.md, item 9): on the hold-out route 3 critics on 60,000 clone transitions
-    closed 82 / 38 / 64 % of the headroom against 85 / 18 / 42 % for one critic on 20,000. The library
-    default and the smoke preset keep one critic."""
-    from fleet_ray.agents import MPOConfig
-
-    for preset in ("quick", "paper"):
-        cfg = _compose(f"preset={preset}")
-        assert (cfg.agent.bc_critic_ensemble, cfg.bc_steps) == (3, 60000), preset
-    assert _compose("preset=smoke").agent.bc_critic_ensemble == 1
-    assert MPOConfig().bc_critic_ensemble == 1
+def test_the_quick_and_paper_presets_start_alike_from_an_ensemble_critic():
+    """The ensemble start (K warmed-up critics on more clone transitions; docs/learner.md, "Critic
+    warm-up") is set by the quick and paper presets, alike; the default scale and the smoke preset keep
+    the library's one critic."""
+    assert _setters("agent.bc_critic_ensemble") == ["preset/paper.yaml", "preset/quick.yaml"]
+    quick, paper = _compose("preset=quick"), _compose("preset=paper")
+    assert (quick.agent.bc_critic_ensemble, quick.bc_steps) == (paper.agent.bc_critic_ensemble, paper.bc_steps)
+    assert paper.agent.bc_critic_ensemble > MPOConfig().bc_critic_ensemble and paper.bc_steps > RunConfig().bc_steps
+    for smoke in (_compose(), _compose("preset=smoke")):
+        assert smoke.agent.bc_critic_ensemble == MPOConfig().bc_critic_ensemble
 
 
 def test_the_quick_and_paper_presets_widen_the_gear_anchor():
-    """Round 10 (docs/learner.md, item 10): from the ensemble start, a gear anchor bound of 1.0 closed
-    85 / 65 / 72 % of the hold-out headroom, 0.5 84 / 54 / 71 %, 0.3 82 / 38 / 64 %. The library default
-    and the smoke preset keep 0.3; the anchor's regression test (tests/test_anchor.py) holds the trap
-    off at 0.3 and at 1.0."""
-    from fleet_ray.agents import MPOConfig
-
-    for preset in ("quick", "paper"):
-        assert _compose(f"preset={preset}").agent.anchor_kl_discrete == 1.0, preset
-    assert _compose("preset=smoke").agent.anchor_kl_discrete == 0.3
-    assert MPOConfig().anchor_kl_discrete == 0.3
+    """With the ensemble start the quick and paper presets widen the gear anchor's bound, alike
+    (docs/learner.md, "The anchor"); the default scale and the smoke preset keep MPOConfig's. The
+    anchor's regression test (tests/test_anchor.py) holds the trap off at both bounds."""
+    assert _setters("agent.anchor_kl_discrete") == ["preset/paper.yaml", "preset/quick.yaml"]
+    quick, paper = (_compose(f"preset={p}").agent.anchor_kl_discrete for p in ("quick", "paper"))
+    assert quick == paper > MPOConfig().anchor_kl_discrete
+    for cfg in (_compose(), _compose("preset=smoke")):
+        assert cfg.agent.anchor_kl_discrete == MPOConfig().anchor_kl_discrete
 
 
 def test_only_the_paper_preset_compiles_the_bf16_elu():
-    """The compiled ELU pays at paper scale (0.86-0.91x the learner update) and costs 3-4 CPU s and
-    50-80 MB per process (docs/learner.md, "Speed"): on in preset=paper, off by default and elsewhere."""
-    from fleet_ray.agents import MPOConfig
-    from fleet_ray.sharing import SharingConfig
-
+    """The compiled ELU's cost per process pays back only at paper scale (docs/learner.md, "Defaults and
+    why"): off in the library, on in preset=paper only, for the learner and the coordinator alike."""
+    for key in ("agent.fused_elu", "sharing.fused_elu"):
+        assert _setters(key) == ["preset/paper.yaml"], key
+    assert MPOConfig().fused_elu is False and SharingConfig().fused_elu is False
     paper = _compose("preset=paper")
     assert paper.agent.fused_elu is True and paper.sharing.fused_elu is True
-    for preset in ("smoke", "quick"):
-        cfg = _compose(f"preset={preset}")
-        assert cfg.agent.fused_elu is False and cfg.sharing.fused_elu is False, preset
-    assert _compose().agent.fused_elu is False
-    assert MPOConfig().fused_elu is False and SharingConfig().fused_elu is False
 
 
 def test_embedded_ray_runs_without_its_metrics_unless_asked(monkeypatch):

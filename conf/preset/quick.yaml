@@ -1,7 +1,8 @@
 # @package _global_
 # A scenario in well under an hour on a 2-core machine (target: Scenario II, 5 vehicles,
 # shared, under 30 minutes). Routes a quarter of the paper's, updates at the paper's
-# 4 per route, smaller networks and batches.
+# 4 per route, smaller networks and batches. Only what differs from the fleet's defaults
+# (conf/agent/mpo.yaml, conf/sharing/distill.yaml, ...; docs/usage.md, "Where a default lives").
 scenario:
   route_length_s: 2500.0
   n_synth_routes: 20
@@ -9,8 +10,6 @@ agent:
   hidden_sizes: [128, 128, 128]
   batch_size: 512
   num_batches: 20  # the paper's batches per update: 80 policy steps per route (docs/learner.md, "Defaults and why")
-  actor_lr: 1.0e-4  # the paper's (docs/learner.md, "Defaults and why")
-  num_action_samples: 10
   replay_capacity: 300000
   min_replay_size: 512
   # The starting critic: 3 critics warmed up on the clone's rollouts (bc_steps below), the first distilled
@@ -20,7 +19,6 @@ agent:
 sharing:
   regression_iterations: 100
   states_per_agent: 1024
-  num_action_samples: 10
   minibatch_size: 1024
 bc_steps: 60000  # clone data and warm-up rollouts, about 18 episodes (docs/learner.md, "Critic warm-up")
 fleet:
