@@ -90,18 +90,13 @@ def trained_policies(run_dir: Path, cfg, which: str = "all") -> dict[str, tuple[
             found = ckpt.load_latest(buffer=False)
             if found is not None:
                 out[f"vehicle_{i}"] = (found[1]["learner"]["policy"], str(ckpt.paths()[-1]))
-    published = scheme(cfg.algo)
+    published = scheme(cfg.algo)  # the run's scheme says where its coordinator's checkpoint keeps the policies
     if which in ("all", "group") and published.has_coordinator:
         ckpt = CheckpointDir(root / "coordinator")
         found = ckpt.load_latest()
         if found is not None:
-            learner, path = found[1]["learner"], str(ckpt.paths()[-1])
-            if "groups" in learner and len(learner["groups"]) > 1:  # algo=subgroup: one policy per subgroup
-                out.update({f"{published.published_name}_{j}": (g["net"], path) for j, g in enumerate(learner["groups"])})
-            elif "groups" in learner:
-                out[published.published_name] = (learner["groups"][0]["net"], path)
-            else:
-                out[published.published_name] = (learner["net"] if "net" in learner else learner["learner"]["policy"], path)
+            weights, path = published.published_policies(found[1]["learner"]), str(ckpt.paths()[-1])
+            out.update({name: (w, path) for name, w in zip(published.published_names(len(weights)), weights)})
     if not out:
         raise ConfigError(f"run_dir={str(run_dir)!r}: no readable checkpoint (policy={which}) under {root} (has a "
                           "route finished?)")

@@ -26,6 +26,9 @@ if TYPE_CHECKING:  # the table is read by the config module: no heavy imports at
     # (run config, initial policy weights, observation space, action space) -> the coordinator's learner.
     # The run config is typed Any: fleet_ray.config imports this table, so this module does not import it.
     CoordinatorFactory = Callable[[Any, Mapping[str, torch.Tensor], gym.spaces.Box, gym.Space], CoordinatorLearner]
+    # The coordinator learner's state_dict (what its checkpoint holds under "learner") -> the published
+    # policies' weights, one per group policy.
+    PublishedReader = Callable[[Mapping[str, Any]], list[Mapping[str, torch.Tensor]]]
 
 
 @dataclass(frozen=True)
@@ -39,10 +42,18 @@ class Scheme:
     evaluates_central: bool  # vehicles load the published policy before their evaluation
     coordinator: "CoordinatorFactory | None" = None  # builds the coordinator's learner; None: no coordinator
     published_name: str = ""  # what the published policy is called (eval tables, logs)
+    # Reads the published policies out of the coordinator's checkpointed learner state (fleet-ray-eval);
+    # None where there is no coordinator.
+    published_policies: "PublishedReader | None" = None
 
     @property
     def has_coordinator(self) -> bool:
         return self.coordinator is not None
+
+    def published_names(self, count: int) -> list[str]:
+        """What `count` published policies are called: the published name, or name_j for one of several
+        (algo=subgroup with sharing.num_subgroups > 1)."""
+        return [self.published_name] if count == 1 else [f"{self.published_name}_{j}" for j in range(count)]
 
     @property
     def reads_published(self) -> bool:
@@ -70,21 +81,35 @@ def _central_learner(cfg, init_policy, obs_space, action_space):
     return CentralLearner(obs_space, action_space, cfg.agent, seed=cfg.seed, initial_weights=init_policy)
 
 
+# The published policies in each coordinator learner's state_dict (GroupPolicyLearner, SubgroupLearner,
+# CentralLearner: fleet_ray/sharing/).
+def _group_policy(state):
+    return [state["net"]]
+
+
+def _subgroup_policies(state):
+    return [group["net"] for group in state["groups"]]
+
+
+def _central_policy(state):
+    return [state["learner"]["policy"]]
+
+
 SCHEME_TABLE: dict[str, Scheme] = {s.name: s for s in (
     Scheme("individual", learns_locally=True, regularised_by_group=False, sends_contribution=False,
            sends_experience=False, takes_central_at_route_start=False, evaluates_central=False),
     Scheme("shared", learns_locally=True, regularised_by_group=True, sends_contribution=True,
            sends_experience=False, takes_central_at_route_start=False, evaluates_central=False,
-           coordinator=_group_learner, published_name="group"),
+           coordinator=_group_learner, published_name="group", published_policies=_group_policy),
     Scheme("subgroup", learns_locally=True, regularised_by_group=True, sends_contribution=True,
            sends_experience=False, takes_central_at_route_start=False, evaluates_central=False,
-           coordinator=_subgroup_learner, published_name="group"),
+           coordinator=_subgroup_learner, published_name="group", published_policies=_subgroup_policies),
     Scheme("impala", learns_locally=False, regularised_by_group=False, sends_contribution=False,
            sends_experience=True, takes_central_at_route_start=True, evaluates_central=True,
-           coordinator=_central_learner, published_name="central"),
+           coordinator=_central_learner, published_name="central", published_policies=_central_policy),
     Scheme("modified_impala", learns_locally=True, regularised_by_group=False, sends_contribution=False,
            sends_experience=True, takes_central_at_route_start=True, evaluates_central=False,
-           coordinator=_central_learner, published_name="central"),
+           coordinator=_central_learner, published_name="central", published_policies=_central_policy),
 )}
 SCHEMES = tuple(SCHEME_TABLE)
 

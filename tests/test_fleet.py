@@ -172,6 +172,29 @@ def test_serial_runner_each_scheme(algo, tmp_path, bc_cache):
         assert (t.kind == "central_update").sum() >= 2
     assert (tmp_path / "summary.json").exists()
     assert (tmp_path / "checkpoints" / "vehicle_1" / "ckpt_000002.pt").exists()
+    _check_eval_finds_the_published_policies(tmp_path, cfg)
+
+
+def _check_eval_finds_the_published_policies(run_dir, cfg):
+    """fleet-ray-eval takes every vehicle's policy and, through the run's scheme (fleet_ray/schemes.py),
+    exactly the policies the coordinator's learner, rebuilt from its checkpoint, publishes."""
+    from fleet_ray.env import PowertrainEnv
+    from fleet_ray.evaluation import trained_policies
+    from fleet_ray.routes import build_scenario
+
+    sch, found = scheme(cfg.algo), trained_policies(run_dir, cfg)
+    vehicles = [f"vehicle_{i}" for i in range(cfg.fleet.size)]
+    if not sch.has_coordinator:
+        assert list(found) == vehicles and sch.published_policies is None
+        return
+    probe = PowertrainEnv(build_scenario(cfg.scenario, cfg.fleet.size).eval_route, cfg.env, randomize=False)
+    learner = sch.coordinator(cfg, found["vehicle_0"][0], probe.observation_space, probe.action_space)
+    learner.load_state_dict(CheckpointDir(run_dir / "checkpoints" / "coordinator").load_latest()[1]["learner"])
+    published = learner.published().policies
+    names = sch.published_names(len(published))
+    assert list(found) == [*vehicles, *names]
+    for name, weights in zip(names, published):
+        assert found[name][0].keys() == weights.keys() and all(torch.equal(found[name][0][k], weights[k]) for k in weights)
 
 
 def test_serial_runner_same_seed_same_metrics(tmp_path, bc_cache):
