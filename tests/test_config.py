@@ -119,6 +119,26 @@ def test_a_preset_sets_only_what_differs_at_its_scale(preset):
         assert restated == [], f"conf/preset_scenario/{preset}_{scen}.yaml restates {restated}"
 
 
+def _imports_torch(modules: str) -> bool:
+    """Whether `import <modules>` in a fresh interpreter imports torch."""
+    code = f"import sys, {modules}; print('torch' in sys.modules)"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.stdout.strip() == "True"
+
+
+def test_the_agents_package_and_the_scheme_table_import_without_torch():
+    """fleet_ray.agents imports its torch modules on first use (module __getattr__), so its config and
+    the scheme table are read without torch, as fleet_ray.train's start-up checks need."""
+    assert not _imports_torch("fleet_ray.agents, fleet_ray.agents.config, fleet_ray.schemes")
+
+
+@pytest.mark.xfail(strict=True, reason="fleet_ray/sharing/__init__.py imports group_learner (torch) with the package; "
+                   "a lazy __getattr__ as in fleet_ray/agents/__init__.py makes this pass: then drop the mark")
+def test_the_config_imports_without_torch():
+    assert not _imports_torch("fleet_ray.config, fleet_ray.schemes")
+
+
 def test_groups_cover_the_schemes_scenarios_and_presets():
     assert _options("algo") == sorted(SCHEMES)
     assert _options("scenario") == sorted(SCENARIOS)

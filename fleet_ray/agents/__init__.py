@@ -1,9 +1,43 @@
-"""Hybrid MPO agents: networks, losses (mpo, retrace), replay buffer, learner, behaviour cloning."""
-from fleet_ray.agents.bc import clone_oem_policy, clone_policy
+"""Hybrid MPO agents: networks, losses (mpo, retrace), replay buffer, learner, behaviour cloning.
+
+Only the typed config is imported with the package: `fleet_ray.config` reads `MPOConfig` and must not
+pull in torch or gymnasium. The rest is imported on first use (`from fleet_ray.agents import
+MPOLearner` works as before; PEP 562 module `__getattr__`).
+"""
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from fleet_ray.agents.config import MPOConfig
-from fleet_ray.agents.learner import MPOLearner
-from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet
-from fleet_ray.agents.replay import ReplayBuffer
+
+if TYPE_CHECKING:
+    from fleet_ray.agents.bc import clone_oem_policy, clone_policy
+    from fleet_ray.agents.learner import MPOLearner
+    from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet
+    from fleet_ray.agents.replay import ReplayBuffer
+
+_LAZY = {  # name -> the module that defines it (imports torch)
+    "clone_oem_policy": "fleet_ray.agents.bc",
+    "clone_policy": "fleet_ray.agents.bc",
+    "MPOLearner": "fleet_ray.agents.learner",
+    "ActionSpec": "fleet_ray.agents.networks",
+    "CriticNet": "fleet_ray.agents.networks",
+    "PolicyNet": "fleet_ray.agents.networks",
+    "ReplayBuffer": "fleet_ray.agents.replay",
+}
 
 __all__ = ["ActionSpec", "CriticNet", "MPOConfig", "MPOLearner", "PolicyNet", "ReplayBuffer", "clone_oem_policy",
            "clone_policy"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value  # imported once
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
