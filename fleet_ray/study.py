@@ -43,9 +43,14 @@ class Scale:
     # CPU seconds one vehicle spends on one route of route_length_s (driving, learning, evaluating),
     # measured on this project's 2-core machine; None = not measured (no estimate printed).
     cpu_s_per_vehicle_route: float | None = None
+    # ... measured per part at this scale (the run's busy CPU seconds over its vehicle-routes, summary.json),
+    # which replace the estimate above: the evaluation after every route costs more on a long evaluation route.
+    measured_cpu_s: dict[str, float] = field(default_factory=dict)
 
     def cost_cpu_s(self, run: "StudyRun") -> float | None:
         """Estimated CPU seconds of one run (vehicles x routes x route length), or None."""
+        if run.part in self.measured_cpu_s:
+            return run.fleet_size * run.routes * self.measured_cpu_s[run.part]
         if self.cpu_s_per_vehicle_route is None:
             return None
         length = self.route_length_s
@@ -67,7 +72,9 @@ SCALES: dict[str, Scale] = {
                                    for p in ("s1", "s2", "s3", "ablation")},
                    note="preset=quick (20 batches of 512 per update, 3x128 nets), 30 routes of 1,250 s",
                    # 35-40 s per route for 5 vehicles, two runs side by side (benchmarks/learning.py, Dec 2026)
-                   cpu_s_per_vehicle_route=7.5),
+                   cpu_s_per_vehicle_route=7.5,
+                   # results/study/s3_adaptation/individual_n6_s0/summary.json: 1,703 CPU s over 180 vehicle-routes
+                   measured_cpu_s={"s3": 9.5}),
     # The paper's Appendix B and its route counts; for a cluster.
     "paper": Scale("paper", {"s1": 100, "s2": 100, "s3": 60}, s2_sizes=(1, 2, 3, 5, 7, 10), s3_size=15,
                    note="preset=paper: the paper's Appendix B and route counts"),
@@ -185,7 +192,8 @@ def train_command(run: StudyRun, scale: Scale, run_dir: Path, ray_mode: str) -> 
 def cost_table(runs: Sequence[StudyRun], scale: Scale) -> list[str]:
     """Per part: runs, vehicle-routes, the route length, the measured CPU s per vehicle-route (scaled to
     the part's route length) and the estimated CPU hours, as aligned text lines."""
-    lines = [f"{'part':<9}{'runs':>6}{'vehicle-routes':>16}{'route s':>9}{'CPU s / vehicle-route':>23}{'CPU h':>8}"]
+    lines = [f"{'part':<9}{'runs':>6}{'vehicle-routes':>16}{'route s':>9}{'CPU s / vehicle-route':>23}{'CPU h':>8}"
+             "  (CPU s per vehicle-route measured, or estimated from the route length)"]
     for part in PARTS:
         rs = [r for r in runs if r.part == part]
         if not rs:
@@ -194,7 +202,8 @@ def cost_table(runs: Sequence[StudyRun], scale: Scale) -> list[str]:
         cpu = sum(scale.cost_cpu_s(r) or 0.0 for r in rs)
         length = next((float(o.split("=", 1)[1]) for o in scale.part_overrides.get(part, ())
                        if o.startswith("scenario.route_length_s=")), scale.route_length_s)
-        lines.append(f"{part:<9}{len(rs):>6}{vr:>16}{length:>9.0f}{cpu / vr:>23.2f}{cpu / 3600:>8.2f}")
+        how = "measured" if part in scale.measured_cpu_s else "estimated"
+        lines.append(f"{part:<9}{len(rs):>6}{vr:>16}{length:>9.0f}{cpu / vr:>23.2f}{cpu / 3600:>8.2f}  {how}")
     return lines
 
 
