@@ -62,7 +62,10 @@ def to_run_config(cfg: DictConfig) -> RunConfig:
 
 
 def _fleet_run() -> Any:
-    """The fleet runner, imported only once the config is valid (torch and Ray are slow to import)."""
+    """The fleet runner, imported only once the config is valid (torch and Ray are slow to import;
+    the first import says so on stderr, the run's start-up phases follow: fleet_ray.fleet.progress)."""
+    if "fleet_ray.fleet.run" not in sys.modules:
+        print("fleet-ray: configuration valid; loading torch and the fleet code", file=sys.stderr, flush=True)
     from fleet_ray.fleet.run import run
 
     return run

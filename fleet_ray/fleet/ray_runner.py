@@ -27,6 +27,7 @@ from fleet_ray.core import GroupPolicy
 from fleet_ray.fleet.checkpoint import CheckpointDir, load_start, save_start
 from fleet_ray.fleet.coordinator import Coordinator
 from fleet_ray.core import SegmentOutput
+from fleet_ray.fleet.progress import Progress, count
 from fleet_ray.fleet.vehicle import Vehicle
 from fleet_ray.schemes import scheme
 from fleet_ray.validation import ConfigError
@@ -332,13 +333,21 @@ def check_fits(cfg: RunConfig, shares: tuple[float, float], have_cpus: float) ->
 
 
 def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_done: dict[int, int],
-            on_route: Callable, on_coordinator: Callable) -> dict[str, float]:
+            on_route: Callable, on_coordinator: Callable, progress: Progress | None = None) -> dict[str, float]:
     """Drive the fleet on Ray until every vehicle has driven its routes (cfg.fleet.routes_of).
 
     Returns {"actor_restarts", "startup_s" (runtime + actors up), "loop_s" (training loop)}.
+    `progress` gets a line per start-up phase (Ray, the actors) and is told when training begins.
     """
     rc = cfg.ray
+    progress = progress if progress is not None else Progress(cfg.fleet.total_routes, quiet=True)
     t0 = time.perf_counter()
+    if ray.is_initialized():
+        progress.phase("Ray: the runtime this process already started")
+    elif rc.mode == "cluster":
+        progress.phase(f"starting Ray: joining the cluster at {rc.address}")
+    else:
+        progress.phase("starting Ray (embedded, on this machine)")
     started = init_ray(rc)
     try:
         have = float(ray.cluster_resources().get("CPU", 0.0)) if rc.mode == "local" else None
@@ -351,8 +360,12 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
         # every node reaches (docs/usage.md).
         start_file = run_dir / "checkpoints" / "start.pt"
         save_start(start, start_file)
+        has_coordinator = scheme(cfg.algo).has_coordinator
+        progress.phase(f"starting {count(cfg.fleet.size, 'vehicle actor')} ({cpu_vehicle:g} CPU each)"
+                       + (f" and the coordinator actor ({cpu_coord:g} CPU)" if has_coordinator else "")
+                       + "; each loads the starting policy")
         coordinator, coordinator_name = None, None
-        if scheme(cfg.algo).has_coordinator:
+        if has_coordinator:
             coordinator_name = f"fleet_ray_coordinator_{uuid.uuid4().hex[:12]}"  # this run's, unique on the cluster
             coordinator = ray.remote(num_cpus=cpu_coord, num_gpus=rc.num_gpus_coordinator, max_concurrency=8,
                                      max_restarts=rc.max_restarts, max_task_retries=0)(CoordinatorWorker).options(
@@ -371,6 +384,7 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
                     "coordinator_process": [ray.get(coordinator.pid.remote())] if coordinator is not None else [],
                     "driver": [os.getpid()]}
             cpu_start = cpu_snapshot()
+        progress.training()
         t_loop = time.perf_counter()
         # fleet.join / fleet.leave: vehicle i drives routes_of(i). A vehicle that joins at route s starts
         # once every vehicle driving (joined, not yet gone) has finished s routes, as in the serial runner.

@@ -10,9 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tqdm import tqdm
-
-from fleet_ray.agents.bc import StartingPoint, clone_oem_policy
+from fleet_ray.agents.bc import StartingPoint, bc_cache_key, clone_oem_policy
 from fleet_ray.config import RunConfig
 from fleet_ray.env import OEMController, PowertrainEnv, evaluate
 from fleet_ray.atomic import write_text_atomic
@@ -20,6 +18,7 @@ from fleet_ray.env.oem import SHIPPED, tuned_calibration
 from fleet_ray.fleet.checkpoint import CheckpointDir
 from fleet_ray.fleet.coordinator import Coordinator
 from fleet_ray.fleet.outputs import REFERENCE_CONTROLLERS, RunOutputs, summary_table
+from fleet_ray.fleet.progress import UNIT, Progress, count
 from fleet_ray.fleet.run_folder import RunLock, check_resume_config
 from fleet_ray.fleet.serial import run_serial
 from fleet_ray.fleet.vehicle import Vehicle
@@ -34,7 +33,7 @@ class RunInterrupted(KeyboardInterrupt):
     """The run stopped on SIGINT / SIGTERM with its folder consistent (resume=true continues it)."""
 
     def __init__(self, run_dir: str, rows: int, total: int):
-        super().__init__(f"run_dir={run_dir!r}: interrupted after {rows} of {total} routes; continue it with "
+        super().__init__(f"run_dir={run_dir!r}: interrupted after {rows} of {total} {UNIT}s; continue it with "
                          "resume=true")
         self.run_dir, self.rows, self.total = run_dir, rows, total
 
@@ -55,13 +54,27 @@ def _routes_done(run_dir: Path, fleet_size: int) -> tuple[dict[int, int], dict[i
     return done, last_rows
 
 
+def _bc_cache(cfg: RunConfig) -> tuple[str, int]:
+    cache = cfg.bc_cache_dir or os.path.join(os.path.expanduser("~"), ".cache", "fleet_ray")
+    return cache, (cfg.seed if cfg.bc_seed is None else cfg.bc_seed)
+
+
 def initial_policy(cfg: RunConfig) -> StartingPoint:
     """The identical sub-optimal starting policy: the shipped controller, cloned (paper Sec. 4.2),
     with a critic warmed up on it and its experience."""
-    cache = cfg.bc_cache_dir or os.path.join(os.path.expanduser("~"), ".cache", "fleet_ray")
-    seed = cfg.seed if cfg.bc_seed is None else cfg.bc_seed
+    cache, seed = _bc_cache(cfg)
     return clone_oem_policy(cfg.env, cfg.agent, seed=seed, cache_dir=cache, num_steps=cfg.bc_steps,
                             epochs=cfg.bc_epochs)
+
+
+def starting_policy_phase(cfg: RunConfig) -> str:
+    """The start-up line for initial_policy: read from the cache, or made (and cached) now."""
+    cache, seed = _bc_cache(cfg)
+    path = Path(cache) / f"oem_clone_{bc_cache_key(cfg.env, cfg.agent, seed, cfg.bc_steps, cfg.bc_epochs)}.pt"
+    if path.exists():
+        return f"starting policy: reading the clone of the shipped controller and its warmed-up critic from {path}"
+    return (f"starting policy: cloning the shipped controller ({cfg.bc_steps:,} steps, {cfg.bc_epochs} epochs) and "
+            f"warming up a critic on it ({cfg.agent.bc_critic_steps:,} steps); cached in {cache} for later runs")
 
 
 REFERENCE_FILE = "reference.json"
@@ -119,17 +132,29 @@ def _run(cfg: RunConfig, run_dir: Path, quiet: bool) -> dict[str, Any]:
     if has_ckpt and not cfg.resume:
         raise ConfigError(f"run_dir={str(run_dir)!r}: expected a fresh folder; it holds checkpoints of an earlier "
                           "run (pass resume=true to continue it)")
+    total = cfg.fleet.total_routes
+    # A line per start-up phase on stderr, then the bar over vehicle-routes (fleet_ray.fleet.progress).
+    schedule = " (fleet.join / fleet.leave)" if total != cfg.fleet.size * cfg.fleet.num_routes else ""
+    progress = Progress(total, desc=f"{cfg.algo} N={cfg.fleet.size}", quiet=quiet,
+                        training_line=f"training: {count(cfg.fleet.size, 'vehicle')} x "
+                                      f"{count(cfg.fleet.num_routes, 'route')}{schedule} = {total} {UNIT}s")
+    progress.phase(f"routes of scenario {cfg.scenario.name}")
     scenario = build_scenario(cfg.scenario, cfg.fleet.size)  # bad route files fail here, before anything is written
     check_resume_config(cfg, run_dir)  # refuses a resume that would mix two runs; records config.json
     if cfg.ray.mode == "serial" or cfg.ray.mode == "local":
         torch.set_num_threads(cfg.agent.torch_threads)
+    progress.phase(starting_policy_phase(cfg))
     start = initial_policy(cfg)
     init, bc_report = start.policy, start.report
     probe = PowertrainEnv(scenario.eval_route, cfg.env, randomize=False)
     spaces = (probe.observation_space, probe.action_space)
     # The controller every vehicle's clone starts from and the tuned table, on the same evaluation
     # route: the rows beside the fleet's in the end-of-run table, the report and TensorBoard.
-    reference = reference_figures(cfg, scenario.eval_route, run_dir)
+    route = scenario.eval_route
+    progress.phase(f"reference: {'reading' if cfg.resume and (run_dir / REFERENCE_FILE).exists() else 'evaluating'} "
+                   f"the shipped controller and the tuned table on the evaluation route {route.name} "
+                   f"({route.duration_s:,.0f} s)")
+    reference = reference_figures(cfg, route, run_dir)
 
     outputs = RunOutputs(cfg, run_dir, reference=reference)
     done, last_rows = _routes_done(run_dir, cfg.fleet.size)
@@ -138,16 +163,15 @@ def _run(cfg: RunConfig, run_dir: Path, quiet: bool) -> dict[str, Any]:
     for v, row in last_rows.items():  # stopped between a checkpoint and its row: the row is in the checkpoint
         if (v, done[v] - 1) not in have and row.get("route_idx") == done[v] - 1:
             outputs.on_route(row, [])
-    total = cfg.fleet.total_routes
-    bar = tqdm(total=total, initial=sum(len(range(cfg.fleet.routes_of(v).start, min(d, cfg.fleet.routes_of(v).stop)))
-                                        for v, d in done.items()), unit="route",
-               desc=f"{cfg.algo} N={cfg.fleet.size}", disable=quiet, dynamic_ncols=True)
+    progress.initial = sum(len(range(cfg.fleet.routes_of(v).start, min(d, cfg.fleet.routes_of(v).stop)))
+                           for v, d in done.items())
+    if progress.initial:
+        progress.training_line += f", {progress.initial} driven before the resume"
     ray_stats: dict[str, float] = {"actor_restarts": 0}
 
     def on_route(row, segments):
         outputs.on_route(row, segments)
-        bar.update(1)
-        bar.set_postfix(reward=f"{row['reward_per_step']:.3f}", mpg=f"{row['mpg']:.2f}")
+        progress.route_done(row)
 
     # SIGTERM (`ray job stop`, a preempted head, `kill`) takes the same way out as Ctrl-C: the tables
     # are flushed as they go, TensorBoard and the summary are closed below, every checkpoint on disk
@@ -158,30 +182,34 @@ def _run(cfg: RunConfig, run_dir: Path, quiet: bool) -> dict[str, Any]:
     interrupted = None
     try:
         if cfg.ray.mode == "serial":
+            has_coordinator = scheme(cfg.algo).has_coordinator
+            progress.phase(f"building {count(cfg.fleet.size, 'vehicle')}"
+                           f"{' and the coordinator' if has_coordinator else ''} (ray=serial: one process, no Ray)")
             vehicles = [Vehicle(i, cfg, start, ckpt_root / f"vehicle_{i}") for i in range(cfg.fleet.size)]
             coordinator = None
             coord_ckpt = CheckpointDir(ckpt_root / "coordinator")
-            if scheme(cfg.algo).has_coordinator:
+            if has_coordinator:
                 coordinator = Coordinator(cfg, init, *spaces)
                 found = coord_ckpt.load_latest()
                 if found is not None:
                     coordinator.load_state_dict(found[1])
+            progress.training()
             run_serial(vehicles, coordinator, cfg.fleet, on_route, outputs.on_coordinator,
                        lambda c: coord_ckpt.save(c.updates, c.state_dict()))
         else:
             from fleet_ray.fleet.ray_runner import run_ray  # Ray stays at the edge
 
-            ray_stats = run_ray(cfg, run_dir, start, spaces, done, on_route, outputs.on_coordinator)
+            ray_stats = run_ray(cfg, run_dir, start, spaces, done, on_route, outputs.on_coordinator, progress=progress)
     except KeyboardInterrupt as exc:
         interrupted = exc
     finally:
-        bar.close()
+        progress.close()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     summary = outputs.finish({**ray_stats, "interrupted": interrupted is not None,
                               "bc": {k: v for k, v in bc_report.items() if isinstance(v, (int, float, str))}})
     if interrupted is not None:
-        log.warning("run interrupted after %d of %d routes; continue it with resume=true", summary["rows"], total)
+        log.warning("run interrupted after %d of %d vehicle-routes; continue it with resume=true", summary["rows"], total)
         raise RunInterrupted(str(run_dir), summary["rows"], total) from interrupted
     if not quiet:
         print(summary_table(summary))
