@@ -115,3 +115,34 @@ def test_bad_critic_probe_settings_are_refused_by_name():
         FleetConfig(critic_probe_every=-1)
     with pytest.raises(ConfigError, match=r"fleet.critic_probe_rollouts=0: expected an integer >= 1"):
         FleetConfig(critic_probe_rollouts=0)
+
+
+def test_torque_probe_pairs_the_rollouts_and_scores_the_cut_against_the_critic():
+    """With horizon 1 the Monte-Carlo gap is the one-step reward difference plus gamma times the
+    difference of V at the two next states, exactly; the paired rollouts agree with themselves; the
+    critic's gap is its own Q at the cut torque minus at the policy's mean."""
+    import torch
+
+    from fleet_ray.agents.networks import one_hot
+    from fleet_ray.agents.probe import _v, probe_torque
+    learner, probe = _learner_and_probe(speed=15.0)
+    res = probe_torque(learner, [probe], cut=0.5, horizon=1, rollouts=2)
+    row = res["probes"][0]
+    with torch.no_grad():
+        o = torch.as_tensor(probe.obs, dtype=torch.float32)[None]
+        mean, _, logits = learner.policy(o)
+    g = int(logits[0].argmax())
+    base = mean[0].clamp(-1.0, 1.0).numpy()
+    torque = learner.spec.to_env(base, g)[0]
+    cut, _ = learner.spec.from_env((torque * 0.5, g))
+    by_hand = []
+    for a in (cut, base):
+        env = copy.deepcopy(probe.env)
+        obs, r, *_ = env.step(learner.spec.to_env(a, g))
+        by_hand.append(r + learner.cfg.gamma * _v(learner, obs))
+    assert np.isclose(row["mc_gap"], by_hand[0] - by_hand[1], atol=1e-5)
+    assert res["mc_self_agreement"] == 1.0  # horizon 1: no policy draw, the halves are equal
+    with torch.no_grad():
+        q = learner.critic(o.expand(2, -1), torch.as_tensor(np.stack([base, cut])), one_hot(torch.full((2,), g), 3))
+    assert np.isclose(row["critic_gap"], float(q[1] - q[0]), atol=1e-6)
+    assert res["num_gaps"] == 1 and res["sign_agreement"] in (0.0, 1.0)

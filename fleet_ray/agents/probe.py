@@ -46,11 +46,16 @@ def critic_values(learner: MPOLearner, obs: np.ndarray) -> tuple[np.ndarray, np.
 
 def mc_return(learner: MPOLearner, probe: Probe, first_disc: int, horizon: int, gamma: float,
               rng: np.random.Generator) -> float:
-    env = copy.deepcopy(probe.env)
-    spec = learner.spec
     with torch.no_grad():
         mean, _, _ = learner.policy(torch.as_tensor(probe.obs, dtype=torch.float32)[None])
-    action = spec.to_env(mean[0].numpy(), first_disc)
+    return rollout_return(learner, probe, learner.spec.to_env(mean[0].numpy(), first_disc), horizon, gamma, rng)
+
+
+def rollout_return(learner: MPOLearner, probe: Probe, action: Any, horizon: int, gamma: float,
+                   rng: np.random.Generator) -> float:
+    """Discounted return of `action` (environment format) at the probe state, then the learner's
+    stochastic policy with its noise drawn from `rng`, plus gamma^horizon V from the critic."""
+    env = copy.deepcopy(probe.env)
     total, disc = 0.0, 1.0
     saved = learner.act_rng
     learner.act_rng = rng
@@ -137,36 +142,13 @@ def probe_states(policy: torch.nn.Module, spec: Any, make_env: Callable[[], gym.
     return rollout(pick)[1]
 
 
-def _paired_return(learner: MPOLearner, probe: Probe, a_cont: np.ndarray, a_disc: int, horizon: int,
-                   gamma: float, seed: int) -> float:
-    """Discounted return of (a_cont, a_disc) at the probe state, then the learner's stochastic policy,
-    with the policy's noise drawn from `seed` (the same seed for two first actions: common random
-    numbers, so their difference carries the first action's effect, not the sampling noise), plus
-    gamma^horizon V from the critic."""
-    env = copy.deepcopy(probe.env)
-    action = learner.spec.to_env(a_cont, a_disc)
-    total, disc = 0.0, 1.0
-    saved = learner.act_rng
-    learner.act_rng = np.random.default_rng(seed)
-    try:
-        for _ in range(horizon):
-            obs, r, terminated, truncated, _ = env.step(action)
-            total += disc * r
-            disc *= gamma
-            if terminated or truncated:
-                return total
-            action, _ = learner.act(obs)
-        return total + disc * _v(learner, obs)
-    finally:
-        learner.act_rng = saved
-
-
 def probe_torque(learner: MPOLearner, probes: list[Probe], cut: float = 0.1, horizon: int = 200,
                  rollouts: int = 4, seed: int = 0) -> dict[str, Any]:
     """Critic vs Monte-Carlo effect of cutting the first step's torque: at each probe state, the gap
     Q(s, (1 - cut) T, g) - Q(s, T, g) at the policy's mean torque T and greedy gear g, against the
-    same gap of paired Monte-Carlo returns (`_paired_return`: both first actions followed by the same
-    draws of the stochastic policy). Reports the sign agreement of the gaps, their mean absolute
+    same gap of paired Monte-Carlo returns (`rollout_return` with one seed for both first actions:
+    common random numbers, so their difference carries the first action's effect, not the policy's
+    sampling noise). Reports the sign agreement of the gaps, their mean absolute
     error, their means, and the Monte-Carlo estimate's noise floor (`mc_self_agreement`: the sign
     agreement of the first half of the paired rollouts' gaps with the second half's)."""
     spec = learner.spec
@@ -183,9 +165,10 @@ def probe_torque(learner: MPOLearner, probes: list[Probe], cut: float = 0.1, hor
         with torch.no_grad():
             acts = torch.as_tensor(np.stack([base, cut_cont]), dtype=torch.float32)
             q = learner.critic(o.expand(2, -1), acts, one_hot(torch.full((2,), g), spec.n_disc)).numpy()
-        diffs = [_paired_return(learner, p, cut_cont, g, horizon, learner.cfg.gamma, seed * 100_003 + i * 101 + j)
-                 - _paired_return(learner, p, base, g, horizon, learner.cfg.gamma, seed * 100_003 + i * 101 + j)
-                 for j in range(rollouts)]
+        def ret(a_cont: np.ndarray, j: int) -> float:
+            rng = np.random.default_rng(seed * 100_003 + i * 101 + j)
+            return rollout_return(learner, p, spec.to_env(a_cont, g), horizon, learner.cfg.gamma, rng)
+        diffs = [ret(cut_cont, j) - ret(base, j) for j in range(rollouts)]
         crit.append(float(q[1] - q[0]))
         mc.append(float(np.mean(diffs)))
         if rollouts >= 2:
