@@ -96,3 +96,17 @@ def test_the_ablation_rows_compare_the_variant_with_the_plain_scheme_at_five_veh
         rows += metrics_rows("s2_suburban", "shared", 10, seed, lambda r: -0.28, spread=0.05)  # another size: ignored
     row = _verdict(claims_table(pd.DataFrame(rows)), "N = 5: the group KL without a free band")
     assert row["verdict"] == "holds" and "shared/eps_g0" in row["ours"]
+
+
+def test_the_paper_faithful_rows_compare_shared_with_individual_both_without_the_anchor():
+    rows = []
+    for seed in range(3):
+        rows += metrics_rows("s2_suburban", "shared/anchor0", 5, seed, lambda r, s=seed: -0.30 + 0.001 * s, spread=0.004)
+        rows += metrics_rows("s2_suburban", "individual/anchor0", 5, seed, lambda r, s=seed: -0.40 + 0.001 * s,
+                             spread=0.08 + 0.01 * seed)
+        rows += metrics_rows("s2_suburban", "individual", 5, seed, lambda r: -0.20, spread=0.001)  # the anchored runs: not these rows'
+    table = claims_table(pd.DataFrame(rows))
+    spread = _verdict(table, "N = 5, anchor off: shared learning cuts the spread")
+    mean = _verdict(table, "N = 5, anchor off: shared learning ends above")
+    assert spread["verdict"] == "holds" and "individual/anchor0" in spread["ours"]
+    assert mean["verdict"] == "holds"

@@ -218,6 +218,16 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("II (ablation)", "N = 5: advantage-weighted distillation beats ζ ≡ 1 on reward/step",
           "— (the paper has no ablation)", _compare(S2, "last_reward", "shared", "shared/zeta1", "greater",
                                                     "reward/step, last 5", size=5)),
+    # The paper-faithful learner (no anchor trust region, which is ours): does the group term alone keep
+    # individual learners from degrading, as the paper gives it to do?
+    Claim("II (ablation)", "N = 5, anchor off: shared learning cuts the spread across vehicles of individual learning",
+          "individual varies widely, shared cuts it (the paper's learner has no anchor)",
+          _compare(S2, "spread", "shared/anchor0", "individual/anchor0", "less", "spread across vehicles, last 5",
+                   size=5)),
+    Claim("II (ablation)", "N = 5, anchor off: shared learning ends above individual learning on reward/step",
+          "shared learning improves the mean (the paper's learner has no anchor)",
+          _compare(S2, "last_reward", "shared/anchor0", "individual/anchor0", "greater", "reward/step, last 5",
+                   size=5)),
 )
 
 
