@@ -11,7 +11,8 @@ The loop a runner drives, per vehicle and training route (paper Section 3.3 pseu
         action, logp = learner.act(obs)        # Actor.act
         learner.observe(transition)            # replay buffer
         every update_interval_s: learner.update(group_policy)   # Learner.update
-            -> AgentContribution to the coordinator               (shared scheme)
+            -> AgentContribution to the coordinator               (shared scheme: the states and
+               either the networks or the values the regression needs at them)
     metrics = evaluate(learner greedy policy, scenario.eval_route)
 
 and, on the coordinator, whenever contributions have arrived:
@@ -75,18 +76,56 @@ class GroupPolicy:
 
 
 @dataclass
+class AgentValues:
+    """What the group regression needs from agent i at its B sampled states, computed by the vehicle
+    with its own networks (sharing.contribution=values; fleet_ray.sharing.batched.agent_values):
+    the regression targets of Eqs. (reg_disc) / (reg_cont) and the two critic values of
+    Eq. (advantage). float32 arrays, leading axis B (the contribution's states, in order)."""
+
+    mean: np.ndarray  # pi_i's Gaussian mean (normalised torque), [B, n_cont]
+    std: np.ndarray  # pi_i's Gaussian std, [B, n_cont]
+    logits: np.ndarray  # pi_i's gear logits, [B, n_disc]
+    q_greedy: np.ndarray  # Q_i(s, a_g) at the greedy action, [B]
+    v: np.ndarray  # V_i(s) of Eq. (value), [B]
+
+    FIELDS = ("mean", "std", "logits", "q_greedy", "v")
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(np.asarray(getattr(self, k)).nbytes for k in self.FIELDS))
+
+
+@dataclass
 class AgentContribution:
-    """What a vehicle sends the coordinator after an update (paper Fig. central_framework)."""
+    """What a vehicle sends the coordinator after an update (paper Fig. central_framework).
+
+    sharing.contribution=networks (the paper's protocol): pi_i and Q_i weights with the states; the
+    coordinator evaluates them. values: the states with `values` (AgentValues), computed on the
+    vehicle; policy and critic are None. both: all of it (the coordinator checks the values against
+    its own pass over the networks)."""
 
     vehicle_id: int
-    policy: dict[str, torch.Tensor]  # pi_i weights
-    critic: dict[str, torch.Tensor]  # Q_i weights
+    policy: dict[str, torch.Tensor] | None  # pi_i weights (None when only values are sent)
+    critic: dict[str, torch.Tensor] | None  # Q_i weights
     states: np.ndarray  # B states sampled at random from its replay buffer, [B, obs_dim]
     group_version_used: int = -1  # the group policy version its last update regularised towards
     meta: dict[str, float] = field(default_factory=dict)
     # Mean observation over everything the vehicle itself has driven (not the clone's experience its
     # buffer was seeded with): what the subgroup scheme clusters vehicles by (docs/sharing.md).
     driven_state_mean: np.ndarray | None = None
+    values: AgentValues | None = None  # pi_i, Q_i(s, a_g), V_i(s) at `states` (sharing.contribution=values)
+    # The version of the networks that made it (the vehicle learner's update count): values describe
+    # those networks, whatever the coordinator has published meanwhile.
+    networks_version: int = -1
+    # Seeds the M actions of V_i(s), Eq. (value), wherever V_i is computed (vehicle or coordinator), so
+    # both protocols draw the same actions; None: the coordinator draws a seed from its own generator.
+    sample_seed: int | None = None
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of what crosses the network: the networks and/or the values, and the states."""
+        return (state_dict_nbytes(self.policy or {}) + state_dict_nbytes(self.critic or {})
+                + (self.values.nbytes if self.values is not None else 0) + int(np.asarray(self.states).nbytes))
 
 
 @dataclass
@@ -100,7 +139,7 @@ class SegmentOutput:
     experience: dict[str, np.ndarray] | None = None
     learner: dict[str, float] = field(default_factory=dict)
     sim_cpu_s: float = 0.0
-    learn_cpu_s: float = 0.0
+    learn_cpu_s: float = 0.0  # the learner update and, with values contributions, the values pass
     bytes_sent: int = 0
 
 

@@ -1,4 +1,4 @@
-"""GroupPolicyLearner: batched = per-agent loop, convergence, advantage weighting, checkpoints."""
+"""GroupPolicyLearner: the agent pass = plain module calls, convergence, advantage weighting, checkpoints."""
 import io
 import math
 
@@ -10,7 +10,7 @@ import torch
 from fleet_ray.agents.networks import ActionSpec, CriticNet, PolicyNet, one_hot
 from fleet_ray.core import AgentContribution, state_dict_nbytes
 from fleet_ray.sharing import GroupPolicyLearner, SharingConfig
-from fleet_ray.sharing.batched import evaluate_agents, sample_value_actions, stack_state_dicts
+from fleet_ray.sharing.batched import agent_targets, load_agent, sample_value_actions, value_generator
 from fleet_ray.validation import ConfigError
 
 OBS = gym.spaces.Box(np.array([0, -3, -3, 1, -3, 1], np.float32), np.array([30, 3, 3, 10, 3, 10], np.float32))
@@ -66,36 +66,30 @@ def group_outputs(learner: GroupPolicyLearner, states: np.ndarray):
 
 @pytest.mark.parametrize("mode,dtype,chunk_rows", [("uniform", None, 20), ("policy", None, 20), ("policy", None, 8),
                                                    ("policy", None, 40), ("uniform", torch.bfloat16, 20)])
-def test_batched_agents_equal_the_per_agent_loop(mode, dtype, chunk_rows):
-    """The batched pass equals a per-agent loop over ordinary modules in float32; with the critics'
-    hidden layers in bf16 (sharing.eval_dtype) Q and V stay within bf16's error of it. chunk_rows 20: one
-    slice of 17 states, one sample per call; 8: three slices of an agent's states, each encoded once; 40:
-    two samples per call (the states broadcast against them)."""
+def test_chunked_agent_pass_equals_the_plain_module_calls(mode, dtype, chunk_rows):
+    """agent_targets (chunked policy and Q_i(s, a_g) calls, V_i through score_samples) equals plain calls of
+    the modules per sample in float32; with the critics' hidden layers in bf16 (sharing.eval_dtype) Q and
+    V stay within bf16's error of it. chunk_rows 20: one slice of 17 states, one sample per call; 8: three
+    slices of an agent's states, each encoded once; 40: two samples per call (the states broadcast)."""
     tol = 1e-5 if dtype is None else 2e-2
     hidden, n, b, m = [32, 32], 3, 17, 5
     rng = np.random.default_rng(0)
     cs = [random_contribution(i, hidden, b, rng) for i in range(n)]
     pt, ct = PolicyNet(OBS, SPEC, hidden), CriticNet(OBS, SPEC, hidden)
-    states = torch.as_tensor(np.stack([c.states for c in cs]))
-    got = evaluate_agents(pt, ct, stack_state_dicts([c.policy for c in cs], pt, "policy"),
-                          stack_state_dicts([c.critic for c in cs], ct, "critic"), states, SPEC, mode, m,
-                          torch.Generator().manual_seed(3), chunk_rows=chunk_rows, hidden_dtype=dtype)  # several chunks
-    # the per-agent Python loop over ordinary modules
-    pols, crits = [PolicyNet(OBS, SPEC, hidden) for _ in cs], [CriticNet(OBS, SPEC, hidden) for _ in cs]
-    with torch.no_grad():
-        outs = []
-        for c, p, q in zip(cs, pols, crits):
-            p.load_state_dict(c.policy), q.load_state_dict(c.critic)
-            outs.append(p(torch.as_tensor(c.states)))
-        mean, std, logits = (torch.stack(x) for x in zip(*outs))
-        a_cont, a_disc = sample_value_actions(SPEC, mode, m, mean, std, logits, torch.Generator().manual_seed(3))
-        for i, (c, q) in enumerate(zip(cs, crits)):
-            s = torch.as_tensor(c.states)
-            q_g = q(s, mean[i], one_hot(logits[i].argmax(-1), 3))
-            v = torch.stack([q(s, a_cont[j, i], one_hot(a_disc[j, i], 3)) for j in range(m)]).mean(0)
-            assert torch.allclose(got.mean[i], mean[i], atol=1e-5) and torch.allclose(got.std[i], std[i], atol=1e-5)
-            assert torch.allclose(got.logits[i], logits[i], atol=1e-5)
-            assert torch.allclose(got.q_greedy[i], q_g, atol=tol) and torch.allclose(got.v[i], v, atol=tol)
+    for i, c in enumerate(cs):
+        s = torch.as_tensor(c.states)
+        got = agent_targets(load_agent(pt, c.policy, "policy"), load_agent(ct, c.critic, "critic"), s, SPEC, mode, m,
+                            value_generator(3 + i), chunk_rows=chunk_rows, hidden_dtype=dtype)
+        p, q = PolicyNet(OBS, SPEC, hidden), CriticNet(OBS, SPEC, hidden)
+        p.load_state_dict(c.policy), q.load_state_dict(c.critic)
+        with torch.no_grad():
+            mean, std, logits = p(s)
+            a_cont, a_disc = sample_value_actions(SPEC, mode, m, mean, std, logits, value_generator(3 + i))
+            q_g = q(s, mean, one_hot(logits.argmax(-1), 3))
+            v = torch.stack([q(s, a_cont[j], one_hot(a_disc[j], 3)) for j in range(m)]).mean(0)
+        assert torch.allclose(got.mean, mean, atol=1e-5) and torch.allclose(got.std, std, atol=1e-5)
+        assert torch.allclose(got.logits, logits, atol=1e-5)
+        assert torch.allclose(got.q_greedy, q_g, atol=tol) and torch.allclose(got.v, v, atol=tol)
 
 
 def test_equal_agents_give_that_policy():

@@ -1,6 +1,7 @@
 """The fleet coordinator (paper Sec. 3.3, right column; Fig. central_framework).
 
-It keeps the latest contribution (pi_i, Q_i, sampled states) of every vehicle and the experience
+It keeps the latest contribution of every vehicle (its sampled states with the values the
+regression needs there, or with its networks pi_i, Q_i: sharing.contribution) and the experience
 that has arrived, and updates its scheme's learner (fleet_ray/schemes.py) with them: the group
 policy's distillation (shared) or one central MPO learner on the pooled experience (impala,
 modified_impala). Schemes without a coordinator (individual) have none. A plain class;

@@ -5,7 +5,9 @@ A plain class. The serial runner calls its methods in lockstep; the Ray runner w
 
 One training route (a work shift) is cut into segments of `fleet.update_interval_s` simulated
 seconds; after each segment the vehicle runs one learner update (schemes that learn locally)
-and hands the coordinator what its scheme shares.
+and hands the coordinator what its scheme shares: for shared and subgroup, its sampled states with
+either its networks or, by default, the values the group regression needs at them, computed here
+with its own networks (sharing.contribution; docs/sharing.md, "Contributions").
 """
 from __future__ import annotations
 
@@ -18,14 +20,16 @@ import torch
 
 from fleet_ray.agents import MPOLearner
 from fleet_ray.agents.bc import StartingPoint
+from fleet_ray.agents.networks import resolve_hidden_dtype
 from fleet_ray.agents.probe import Probe, probe_critic, probe_states
 from fleet_ray.agents.replay import rng_state_in, rng_state_out
 from fleet_ray.config import RunConfig
-from fleet_ray.core import AgentContribution, Exchange, GroupPolicy, SegmentOutput, state_dict_nbytes
+from fleet_ray.core import AgentContribution, Exchange, GroupPolicy, SegmentOutput
 from fleet_ray.env import PowertrainEnv, evaluate
 from fleet_ray.fleet.checkpoint import CheckpointDir
 from fleet_ray.routes import build_scenario
 from fleet_ray.schemes import scheme
+from fleet_ray.sharing.batched import agent_values
 
 STOCHASTIC_METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
 # Critic probe columns of a metrics row (NaN on routes without a probe; fleet.critic_probe_every).
@@ -34,6 +38,13 @@ PROBE_METRICS = ("probe_sign_agreement", "probe_gap_mae", "probe_critic_bias", "
 
 def vehicle_seed(seed: int, vehicle_id: int) -> int:
     return int(np.random.SeedSequence([seed, vehicle_id]).generate_state(1)[0])
+
+
+def contribution_seed(seed: int, vehicle_id: int, update: int) -> int:
+    """The seed of the M value actions of vehicle `vehicle_id`'s contribution after its `update`-th
+    update (AgentContribution.sample_seed): its own stream, so computing values on the vehicle
+    draws nothing from the training streams, and both protocols draw the same actions."""
+    return int(np.random.SeedSequence([seed, vehicle_id, update, 2]).generate_state(1)[0])
 
 
 class Vehicle:
@@ -136,14 +147,36 @@ class Vehicle:
             out.learn_cpu_s = time.process_time() - c1
             self.updates += 1
         if self.scheme.sends_contribution:
-            out.contribution = AgentContribution(
-                vehicle_id=self.id, policy=learner.policy_weights(), critic=learner.critic_weights(),
-                states=learner.sample_states(cfg.sharing.states_per_agent),
-                group_version_used=self.group_version,
-                driven_state_mean=(self.driven_obs_sum / max(self.driven_steps, 1)).astype(np.float32))
-            out.bytes_sent += (state_dict_nbytes(out.contribution.policy) + state_dict_nbytes(out.contribution.critic)
-                               + int(out.contribution.states.nbytes))
+            c1 = time.process_time()
+            out.contribution, values_s = self.contribution()
+            if values_s is not None:  # the vehicle-side cost of the values (TensorBoard vehicle_<i>/learner/)
+                cpu = time.process_time() - c1
+                out.learner.update(contribution_values_s=values_s, contribution_values_cpu_s=cpu)
+                out.learn_cpu_s += cpu
+            out.bytes_sent += out.contribution.nbytes
         return out
+
+    def contribution(self) -> tuple[AgentContribution, float | None]:
+        """What this vehicle sends the coordinator now (sharing.contribution): B states sampled from its
+        replay buffer with its networks ("networks", the paper's protocol), with pi_i, Q_i(s, a_g) and
+        V_i(s) there computed with those networks ("values"), or both; and the seconds the values took
+        (None when none were computed)."""
+        cfg, learner, sh = self.cfg, self.learner, self.cfg.sharing
+        states = learner.sample_states(sh.states_per_agent)
+        c = AgentContribution(
+            vehicle_id=self.id, policy=None, critic=None, states=states, group_version_used=self.group_version,
+            driven_state_mean=(self.driven_obs_sum / max(self.driven_steps, 1)).astype(np.float32),
+            networks_version=int(learner.counters["updates"]),
+            sample_seed=contribution_seed(cfg.seed, self.id, self.updates))
+        if sh.contribution in ("networks", "both"):
+            c.policy, c.critic = learner.policy_weights(), learner.critic_weights()
+        if sh.contribution not in ("values", "both"):
+            return c, None
+        t0 = time.perf_counter()
+        c.values = agent_values(learner.policy, learner.critic, states, learner.spec, sh.value_action_sampling,
+                                sh.num_action_samples, c.sample_seed, sh.eval_chunk_rows,
+                                resolve_hidden_dtype(sh.eval_dtype, learner.device), sh.fused_elu)
+        return c, time.perf_counter() - t0
 
     def finish_route(self, central: GroupPolicy | None = None, latest_version: int = -1) -> dict[str, Any]:
         """Evaluate greedily on the deterministic evaluation route; checkpoint; one metrics row."""

@@ -37,6 +37,17 @@ class SharingConfig:
     # The ablation the paper lacks (issue "The paper's study"): false = zeta = 1 for every agent and
     # state, a plain average of the agents' policies in Eq. (regression); true = Eq. (advantage).
     advantage_weighting: bool = True
+    # What a vehicle sends the coordinator (docs/sharing.md, "Contributions"): "values" = its B states with
+    # pi_i(.|s), Q_i(s, a_g) and V_i(s) there, computed on the vehicle with its own networks (about 0.23 MB
+    # at paper scale); "networks" = the paper's protocol, its policy and critic weights with the states
+    # (1.24 MB), evaluated on the coordinator; "both" = both, the coordinator checking the values against
+    # its own pass (values_max_abs_diff, values_group_max_abs_diff). The same group policy either way,
+    # from the same seeds (tests/test_contributions.py).
+    contribution: str = "values"
+    # true: each group update's regression starts from the previous group policy and its Adam state (the
+    # group policy is an iterate; regression_iterations steps per update); false: from the version-0
+    # policy with a fresh Adam state every update.
+    warm_start: bool = True
 
     def __post_init__(self) -> None:
         require_positive("sharing.beta", self.beta)
@@ -45,6 +56,8 @@ class SharingConfig:
                      "eval_chunk_rows", "num_subgroups"):
             require(getattr(self, name) >= 1, f"sharing.{name}", getattr(self, name), "an integer >= 1")
         require(self.minibatch_size >= 0, "sharing.minibatch_size", self.minibatch_size, "an integer >= 0")
+        require(self.contribution in ("values", "networks", "both"), "sharing.contribution", self.contribution,
+                "'values', 'networks' or 'both'")
         require(self.value_action_sampling in ("uniform", "policy"), "sharing.value_action_sampling",
                 self.value_action_sampling, "'uniform' or 'policy'")
         for name in ("eval_dtype", "regression_dtype"):

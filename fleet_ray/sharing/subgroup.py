@@ -115,8 +115,11 @@ class SubgroupLearner:
                 continue
             _, d = group.update(members)
             for key, value in d.items():
-                if key.startswith("t_") or key in ("final_loss", "pooled_states", "bytes_received"):
+                if key.startswith("t_") or key in ("final_loss", "pooled_states", "bytes_received",
+                                                   "contributions_as_values"):
                     diag[key] = diag.get(key, 0.0) + float(value)  # summed over subgroups
+                elif key in ("values_max_abs_diff", "values_group_max_abs_diff"):
+                    diag[key] = max(diag.get(key, 0.0), float(value))  # the worst subgroup (contribution=both)
                 elif key.startswith(("kl_group_agent_", "zeta_mean_")) and key[-1].isdigit():
                     diag[key] = float(value)  # per vehicle: each vehicle is in one subgroup
                 else:
@@ -126,6 +129,7 @@ class SubgroupLearner:
         kls = [diag[f"kl_group_agent_{c.vehicle_id}"] for c in contributions]
         diag.update({f"subgroup_of_{vid}": float(j) for vid, j in self.assignment.items()},
                     n_agents=float(len(contributions)), subgroups_used=float(len(set(self.assignment.values()))),
+                    bytes_received_per_agent=diag["bytes_received"] / len(contributions),
                     kl_group_agent_mean=float(np.mean(kls)), kl_group_agent_max=float(np.max(kls)),
                     group_version=float(self._version))
         return policy, diag
