@@ -1,4 +1,4 @@
-"""`fleet-ray-eval RUN_DIR [route=NAME | route_file=PATH] [policy=all|vehicles|group] [out=DIR]`.
+"""`fleet-ray-eval RUN_DIR [--route NAME | --route-file PATH] [--policy all|vehicles|group] [--out DIR]`.
 
 What a trained policy does on a route, against the OEM controller the fleet started from: each
 vehicle's policy (and the group or central policy, where the scheme has one) from its newest
@@ -12,12 +12,15 @@ to the shipped OEM controller on the same run. Writes to OUT (default RUN_DIR/ev
 - `trace_<policy>.png`: lead and ego speed, gear, wheel torque and fuel rate over time, the policy
   and the OEM controller overlaid.
 
-The route defaults to the run's evaluation route; `route=` names a shipped cycle
-(fleet_ray.routes.list_cycles), `route_file=` reads a CSV / Parquet telematics file
-(docs/routes.md; `speed_unit=` as for scenario=files).
+The route defaults to the run's evaluation route; `--route` names a shipped cycle
+(fleet_ray.routes.list_cycles), `--route-file` reads a CSV / Parquet telematics file
+(docs/routes.md; `--speed-unit` as scenario.speed_unit for scenario=files). The arguments follow
+fleet-ray-report's conventions (argparse: the folder first, then --flags; docs/usage.md).
 """
 from __future__ import annotations
 
+import argparse
+import re
 import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -25,36 +28,49 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import pandas as pd
 
+from fleet_ray.report.markdown import markdown_table
 from fleet_ray.validation import ConfigError
 
-KEYS = ("route", "route_file", "policy", "out", "speed_unit")
+KEYS = ("route", "route_file", "policy", "out", "speed_unit")  # the options, as evaluate_run's opts keys
 POLICIES = ("all", "vehicles", "group")
-USAGE = ("usage: fleet-ray-eval RUN_DIR [route=NAME | route_file=PATH] [policy=all|vehicles|group] [out=DIR] "
-         "[speed_unit=km/h]")
 TABLE_COLUMNS = ("controller", "reward_per_step", "mpg", "accel_rmse", "shifts_per_km", "fuel_g", "distance_km",
                  "collisions", "checkpoint")
 
 
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fleet-ray-eval", description=(
+        "A trained run's policies (each vehicle's, and the group or central policy where the scheme has one; "
+        "greedy, newest checkpoint) against the shipped OEM controller on one route: a table (printed, "
+        "summary.csv / summary.md), per-step traces (traces.parquet) and trace figures."))
+    p.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a fleet_ray run folder (with .hydra/config.yaml)")
+    route = p.add_mutually_exclusive_group()
+    route.add_argument("--route", metavar="NAME", help="a shipped drive cycle (default: the run's evaluation route)")
+    route.add_argument("--route-file", metavar="PATH", help="a CSV / Parquet telematics file (docs/routes.md)")
+    p.add_argument("--speed-unit", metavar="UNIT", help="the speed unit of --route-file when its header has none "
+                   "(as scenario.speed_unit)")
+    p.add_argument("--policy", choices=POLICIES, help="which trained policies to evaluate (default: all)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: RUN_DIR/eval/<route>)")
+    return p
+
+
+# The key=value form of earlier versions (`route=NAME`): refused, naming the flag that replaced it.
+_OLD_FORM = re.compile(r"^(%s)=(.*)$" % "|".join(k.replace("_", "[_-]") for k in KEYS))
+
+
 def parse_args(argv: Sequence[str]) -> tuple[Path, dict[str, str]]:
-    """RUN_DIR and the key=value options (each key once, from KEYS)."""
-    if not argv:
-        raise ConfigError(f"no RUN_DIR given\n{USAGE}")
-    run_dir, opts = Path(argv[0]), {}
-    for tok in argv[1:]:
-        key, sep, value = tok.lstrip("-").partition("=")
-        key = key.replace("-", "_")
-        if not sep or key not in KEYS:
-            raise ConfigError(f"argument {tok!r}: expected key=value with a key in {list(KEYS)}\n{USAGE}")
-        if key in opts:
-            raise ConfigError(f"argument {tok!r}: {key} given twice")
-        opts[key] = value
-    if "route" in opts and "route_file" in opts:
-        raise ConfigError("route= and route_file= both given: expected at most one")
-    if opts.get("policy", "all") not in POLICIES:
-        raise ConfigError(f"policy={opts['policy']!r}: expected one of {list(POLICIES)}")
-    if not (run_dir / ".hydra" / "config.yaml").is_file():
-        raise ConfigError(f"run_dir={str(run_dir)!r}: expected a fleet_ray run folder (with .hydra/config.yaml)")
-    return run_dir, opts
+    """RUN_DIR and the options given (keys from KEYS). A bad argument exits as argparse does (usage,
+    one line, status 2); a folder that is not a run folder is a ConfigError."""
+    p = parser()
+    for tok in argv:
+        old = _OLD_FORM.match(tok)
+        if old:
+            p.error(f"argument {tok!r}: expected --{old.group(1).replace('_', '-')} {old.group(2) or '...'} (options "
+                    "are flags, as for fleet-ray-report)")
+    args = p.parse_args(list(argv))
+    opts = {k: str(getattr(args, k)) for k in KEYS if getattr(args, k) is not None}
+    if not (args.run_dir / ".hydra" / "config.yaml").is_file():
+        raise ConfigError(f"run_dir={str(args.run_dir)!r}: expected a fleet_ray run folder (with .hydra/config.yaml)")
+    return args.run_dir, opts
 
 
 def load_run_config(run_dir: Path, keep_scenario: bool = True):
@@ -98,7 +114,7 @@ def trained_policies(run_dir: Path, cfg, which: str = "all") -> dict[str, tuple[
             weights, path = published.published_policies(found[1]["learner"]), str(ckpt.paths()[-1])
             out.update({name: (w, path) for name, w in zip(published.published_names(len(weights)), weights)})
     if not out:
-        raise ConfigError(f"run_dir={str(run_dir)!r}: no readable checkpoint (policy={which}) under {root} (has a "
+        raise ConfigError(f"run_dir={str(run_dir)!r}: no readable checkpoint (--policy {which}) under {root} (has a "
                           "route finished?)")
     return out
 
@@ -111,7 +127,7 @@ def resolve_route(cfg, opts: dict[str, str]):
     if "route" in opts:
         names = list_cycles()
         if opts["route"] not in names:
-            raise ConfigError(f"route={opts['route']!r}: expected a shipped cycle, one of {names} (or route_file=)")
+            raise ConfigError(f"--route {opts['route']!r}: expected a shipped cycle, one of {names} (or --route-file)")
         return load_cycle(opts["route"])
     return build_scenario(cfg.scenario, cfg.fleet.size).eval_route
 
@@ -189,7 +205,7 @@ def write_outputs(table: pd.DataFrame, traces: pd.DataFrame, out: Path) -> list[
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "summary.csv", out / "summary.md", out / "traces.parquet"]
     table.to_csv(files[0], index=False)
-    files[1].write_text(markdown_table(table) + "\n")
+    files[1].write_text(table_markdown(table) + "\n")
     traces.to_parquet(files[2], index=False)
     for name in table.controller:
         if name != "oem":
@@ -199,30 +215,36 @@ def write_outputs(table: pd.DataFrame, traces: pd.DataFrame, out: Path) -> list[
     return files
 
 
-def markdown_table(table: pd.DataFrame) -> str:
-    head = "| controller | reward/step | MPG | accel RMSE [m/s²] | shifts/km | fuel [g] | distance [km] | collision |"
-    lines = [head, "|---|---:|---:|---:|---:|---:|---:|---|"]
-    for r in table.itertuples():
-        lines.append(f"| {r.controller} | {r.reward_per_step:.4f} | {r.mpg:.2f} | {r.accel_rmse:.3f} | "
-                     f"{r.shifts_per_km:.2f} | {r.fuel_g:.0f} | {r.distance_km:.2f} | "
-                     f"{'yes (run ended)' if r.collisions else 'no'} |")
-    return "\n".join(lines)
+# The printed and summary.md table: columns, their headers and formats (fleet_ray.report.markdown).
+TABLE_HEADERS = {"controller": "controller", "reward_per_step": "reward/step", "mpg": "MPG",
+                 "accel_rmse": "accel RMSE [m/s²]", "shifts_per_km": "shifts/km", "fuel_g": "fuel [g]",
+                 "distance_km": "distance [km]", "collisions": "collision"}
+TABLE_FORMATS = {"reward_per_step": ".4f", "mpg": ".2f", "accel_rmse": ".3f", "shifts_per_km": ".2f", "fuel_g": ".0f",
+                 "distance_km": ".2f", "collisions": lambda c: "yes (run ended)" if c else "no"}
+
+
+def table_markdown(table: pd.DataFrame) -> str:
+    """The evaluation table (one row per controller) in Markdown, as printed and in summary.md."""
+    return markdown_table(table[list(TABLE_HEADERS)], formats=TABLE_FORMATS, headers=TABLE_HEADERS)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in ("-h", "--help"):
-        print(USAGE + "\n\n" + (__doc__ or ""))
-        return 0
     try:
         run_dir, opts = parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a bad argument (2, argparse's message printed)
+        return int(exc.code or 0)
+    except ConfigError as exc:
+        print(f"fleet-ray-eval: {exc}", file=sys.stderr)
+        return 2
+    try:
         table, traces, out, route_line = evaluate_run(run_dir, opts)
         files = write_outputs(table, traces, out)
     except ConfigError as exc:
         print(f"fleet-ray-eval: {exc}", file=sys.stderr)
         return 2
     print(route_line)
-    print(markdown_table(table))
+    print(table_markdown(table))
     print(f"fleet-ray-eval: wrote {len(files)} files to {out}")
     return 0
 

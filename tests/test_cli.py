@@ -175,9 +175,9 @@ def test_eval_of_a_smoke_run_writes_the_table_the_traces_and_the_figures(smoke_r
     _, runs, _ = smoke_runs
     example = REPO / "examples" / "routes" / "delivery_loop.csv"
     for run_dir, extra, route in ((runs["s2_suburban"], [], "truck_regional_delivery_18t"),
-                                  (runs["files"], [f"route_file={example}"], "delivery_loop")):
+                                  (runs["files"], ["--route-file", str(example)], "delivery_loop")):
         out = tmp_path / run_dir.name
-        proc = subprocess.run([sys.executable, "-m", "fleet_ray.evaluation", str(run_dir), *extra, f"out={out}"],
+        proc = subprocess.run([sys.executable, "-m", "fleet_ray.evaluation", str(run_dir), *extra, "--out", str(out)],
                               capture_output=True, text=True, timeout=240)
         assert proc.returncode == 0, proc.stderr[-3000:]
         table = pd.read_csv(out / "summary.csv")
@@ -194,16 +194,27 @@ def test_eval_of_a_smoke_run_writes_the_table_the_traces_and_the_figures(smoke_r
 
 
 def test_eval_refuses_bad_arguments_naming_them(tmp_path, capsys):
+    """fleet-ray-eval takes its arguments as fleet-ray-report does (argparse: RUN_DIR, then --flags;
+    a bad one is argparse's usage and one line, exit status 2; docs/usage.md)."""
     from fleet_ray.evaluation import main
 
     assert main([str(tmp_path)]) == 2
     assert "expected a fleet_ray run folder" in capsys.readouterr().err
     (tmp_path / ".hydra").mkdir()
     (tmp_path / ".hydra" / "config.yaml").write_text("{}\n")
-    for argv, msg in (([str(tmp_path), "route=a", "route_file=b"], "both given"),
-                      ([str(tmp_path), "colour=red"], "argument 'colour=red': expected key=value"),
-                      ([str(tmp_path), "policy=best"], "policy='best': expected one of"),
-                      ([str(tmp_path), "route=nowhere_cycle"], "route='nowhere_cycle': expected a shipped cycle"),
-                      ([str(tmp_path), "route=car_wltc"], "no readable checkpoint (policy=all)")):
-        assert main(argv) == 2
-        assert msg in capsys.readouterr().err
+    run = str(tmp_path)
+    for argv, msg in (([], "the following arguments are required: RUN_DIR"),
+                      ([run, "--route", "a", "--route-file", "b"], "argument --route-file: not allowed with argument --route"),
+                      ([run, "--colour", "red"], "unrecognized arguments: --colour red"),
+                      ([run, "--policy", "best"], "argument --policy: invalid choice: 'best'"),
+                      ([run, "route_file=data/x.csv"], "argument 'route_file=data/x.csv': expected --route-file data/x.csv"),
+                      ([run, "--route", "nowhere_cycle"], "--route 'nowhere_cycle': expected a shipped cycle"),
+                      ([run, "--route=car_wltc"], "no readable checkpoint (--policy all)")):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err, (argv, err)
+        if "usage:" in err:  # argparse's: usage, then the one line, as fleet-ray-report
+            assert err.strip().splitlines()[-1].startswith("fleet-ray-eval: error: ")
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: fleet-ray-eval [-h] [--route NAME | --route-file PATH]") and "--out DIR" in out

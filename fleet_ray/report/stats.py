@@ -1,14 +1,16 @@
 """The numbers behind the paper's figures, as pure DataFrame -> DataFrame functions, and the
-statistics over seeds (bootstrap intervals, permutation tests) the claims are judged with."""
+statistics over seeds the claims are judged with: SciPy's BCa bootstrap intervals
+(`scipy.stats.bootstrap`) and permutation tests (`scipy.stats.permutation_test`)."""
 from __future__ import annotations
 
-import itertools
+import functools
 import math
 import warnings
 from typing import Sequence
 
 import numpy as np
 import pandas as pd
+from scipy import stats as scipy_stats
 
 from fleet_ray.config import SCHEMES
 
@@ -81,51 +83,66 @@ def over_seeds(runs: pd.DataFrame, col: str, level: float = 0.95) -> pd.DataFram
 
 def bootstrap_ci(values: Sequence[float], level: float = 0.95, n_boot: int = 10_000,
                  seed: int = 0) -> tuple[float, float, float]:
-    """(mean, lo, hi): the percentile bootstrap interval of the mean at `level`. One value: (x, x, x).
-    With 3 seeds the interval is wide and covers less than `level` (a bootstrap of 3 values only
-    knows 10 distinct means): read it with the min-max beside it."""
+    """(mean, lo, hi): the BCa bootstrap interval of the mean at `level` (`scipy.stats.bootstrap`,
+    method="BCa": bias-corrected and accelerated, n_boot resamples drawn with `seed`). One value, or
+    values that are all equal: (x, x, x). With 3 seeds the interval is wide and covers less than
+    `level` (a bootstrap of 3 values only knows 10 distinct means): read it with the min-max beside it."""
     x = np.asarray(values, dtype=float)
     if x.size == 0:
         return (math.nan, math.nan, math.nan)
-    if x.size == 1:
+    if x.size == 1 or np.all(x == x[0]):  # no spread: BCa's acceleration is 0 / 0
         return (float(x[0]),) * 3
-    rng = np.random.default_rng(seed)
-    means = x[rng.integers(0, x.size, size=(n_boot, x.size))].mean(axis=1)
-    a = (1.0 - level) / 2.0
-    return float(x.mean()), float(np.quantile(means, a)), float(np.quantile(means, 1.0 - a))
+    if not np.all(np.isfinite(x)):
+        return (float(x.mean()), math.nan, math.nan)
+    ci = scipy_stats.bootstrap((x,), np.mean, n_resamples=n_boot, confidence_level=level, method="BCa",
+                               vectorized=True, axis=-1, rng=np.random.default_rng(seed)).confidence_interval
+    return float(x.mean()), float(ci.low), float(ci.high)
+
+
+def _mean_difference(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.mean(x, axis=axis) - np.mean(y, axis=axis)
+
+
+def _abs_mean_difference(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.abs(_mean_difference(x, y, axis))
+
+
+def _labelled_mean_difference(pooled: np.ndarray, axis: int = -1, *, labels: np.ndarray,
+                              absolute: bool = False) -> np.ndarray:
+    """mean(a) - mean(b) (or its absolute value) of the pooled values (a batch of orderings of them)
+    with the fixed labels: 1 for a, 0 for b."""
+    diff = (np.sum(pooled * labels, axis=axis) / labels.sum()
+            - np.sum(pooled * (1.0 - labels), axis=axis) / (labels.size - labels.sum()))
+    return np.abs(diff) if absolute else diff
 
 
 def permutation_test(a: Sequence[float], b: Sequence[float], alternative: str = "two-sided",
                      n_resamples: int = 20_000, seed: int = 0) -> float:
-    """p-value of the difference of means mean(a) - mean(b) under exchangeability of the labels. Exact
-    (every split) when there are at most n_resamples splits, else Monte Carlo with the observed split
-    counted. alternative: "greater" (a > b), "less" or "two-sided". With 3 seeds against 3 there are
-    20 splits, so the smallest p is 1/20 one-sided and 2/20 two-sided."""
+    """p-value of the difference of means mean(a) - mean(b) under exchangeability of the labels
+    (`scipy.stats.permutation_test`, independent samples). Exact (every split) when there are at most
+    n_resamples splits, else Monte Carlo with the observed split counted. alternative: "greater"
+    (a > b), "less" or "two-sided": the share of splits whose |mean difference| is at least the
+    observed one (SciPy's own two-sided p, twice the smaller one-sided p, is not 1 for two equal
+    samples). With 3 seeds against 3 there are 20 splits, so the smallest p is 1/20 one-sided and
+    2/20 two-sided."""
     x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if x.size == 0 or y.size == 0:
         raise ValueError(f"permutation_test needs two non-empty samples, got sizes {x.size} and {y.size}")
     if alternative not in ("two-sided", "greater", "less"):
         raise ValueError(f"alternative={alternative!r}: expected 'two-sided', 'greater' or 'less'")
-    pooled, n = np.concatenate([x, y]), x.size
-    observed = x.mean() - y.mean()
-    if math.comb(pooled.size, n) <= n_resamples:
-        idx = np.array(list(itertools.combinations(range(pooled.size), n)))
-        sums = pooled[idx].sum(axis=1)
-        diffs = sums / n - (pooled.sum() - sums) / y.size
-        extra = 0
-    else:
-        rng = np.random.default_rng(seed)
-        perm = np.argsort(rng.random((n_resamples, pooled.size)), axis=1)
-        diffs = pooled[perm[:, :n]].mean(axis=1) - pooled[perm[:, n:]].mean(axis=1)
-        extra = 1  # the observed split itself (Phipson & Smyth 2010)
-    tol = 1e-12 * max(1.0, abs(observed))
-    if alternative == "greater":
-        hits = np.sum(diffs >= observed - tol)
-    elif alternative == "less":
-        hits = np.sum(diffs <= observed + tol)
-    else:
-        hits = np.sum(np.abs(diffs) >= abs(observed) - tol)
-    return float((hits + extra) / (diffs.size + extra))
+    two_sided = alternative == "two-sided"
+    side, rng = ("greater" if two_sided else alternative), np.random.default_rng(seed)
+    if min(x.size, y.size) >= 2:
+        res = scipy_stats.permutation_test((x, y), _abs_mean_difference if two_sided else _mean_difference,
+                                           permutation_type="independent", vectorized=True, n_resamples=n_resamples,
+                                           alternative=side, rng=rng)
+    else:  # SciPy's independent test wants 2 values a sample: the orderings of the pooled values against
+        # fixed labels, the same splits (each (n_a! n_b!) times; exact up to n_resamples orderings)
+        labels = np.r_[np.ones(x.size), np.zeros(y.size)]
+        res = scipy_stats.permutation_test(
+            (np.concatenate([x, y]),), functools.partial(_labelled_mean_difference, labels=labels, absolute=two_sided),
+            permutation_type="pairings", vectorized=True, n_resamples=n_resamples, alternative=side, rng=rng)
+    return float(res.pvalue)
 
 
 def claim_verdict(a: Sequence[float], b: Sequence[float], expect: str, alpha: float = 0.05) -> tuple[str, float]:

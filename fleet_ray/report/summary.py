@@ -9,18 +9,9 @@ import pandas as pd
 from fleet_ray.report import figures
 from fleet_ray.report.claims import LAST, claims_table, run_figures
 from fleet_ray.report.load import RunTables, load_runs
+from fleet_ray.report.markdown import markdown_table
 from fleet_ray.report.stats import (COMPONENTS, final_evaluations, over_seeds, reward_vs_fleet_size,
                                     scheme_order, sharing_activity, update_times)
-
-
-def markdown_table(df: pd.DataFrame, floatfmt: str = ".4g") -> str:
-    """A GitHub-flavoured Markdown table of df (no extra dependency)."""
-    def cell(v) -> str:
-        return format(v, floatfmt) if isinstance(v, float) else str(v)
-    head = "| " + " | ".join(map(str, df.columns)) + " |"
-    rule = "|" + "|".join("---" for _ in df.columns) + "|"
-    rows = ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
-    return "\n".join([head, rule, *rows])
 
 
 RUN_METRICS = ["reward_per_step", "mpg", "accel_rmse", "shifts_per_km", "collisions"]
@@ -116,7 +107,7 @@ def _summary_markdown(t: RunTables, rvf: pd.DataFrame, times: pd.DataFrame, figs
              "## Reward per step against fleet size",
              "", "Per run: the fleet-mean reward per step of each evaluation, averaged over the training "
              "routes; then, over the seeds of each scheme and fleet size (one run per seed), the mean, the std and "
-             "the 95 % percentile-bootstrap interval of the mean (`ci_lo`, `ci_hi`; with 3 seeds it is wide "
+             "the 95 % BCa bootstrap interval of the mean (`ci_lo`, `ci_hi`; with 3 seeds it is wide "
              "and covers less than 95 %).", "",
              markdown_table(rvf), ""]
     lines += ["## Claims (paper Section 5)", "",
