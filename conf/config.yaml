@@ -34,3 +34,25 @@ hydra:
   sweep:
     dir: ${oc.env:FLEET_RAY_OUTPUTS,.}/multirun/${now:%Y-%m-%d_%H-%M-%S}_${scenario.name}
     subdir: ${hydra.job.num}_${algo}_n${fleet.size}_s${seed}
+  # `fleet-ray-train --help`: Hydra's template, with the groups a user picks from (fleet_ray/train.py,
+  # help_groups: conf/preset_scenario/ is left out, as the defaults list picks it) and a word on each.
+  help:
+    app_name: fleet-ray-train
+    header: |
+      fleet-ray-train: a fleet of trucks learning a powertrain controller (docs/usage.md).
+    template: |
+      ${hydra.help.header}
+      == Configuration groups ==
+      Compose your run from these groups (group=option; preset=smoke / quick / paper sets the scale):
+
+      ${fleet_ray_help_groups:}
+
+      preset_scenario (conf/preset_scenario/) is internal: the values of a preset for one scenario,
+      picked from preset and scenario when the file exists; set preset and scenario instead.
+
+      == Config ==
+      Override any key below (key=value; -m before the overrides sweeps them). The composed config:
+
+      $CONFIG
+
+      ${hydra.help.footer}

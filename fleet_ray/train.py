@@ -48,6 +48,32 @@ SCHEMA_NAME = "run_schema"
 
 ConfigStore.instance().store(name=SCHEMA_NAME, node=RunConfig)
 
+# Config groups that are not a user's choice: preset_scenario is picked by the defaults list from
+# preset and scenario (`optional preset_scenario: ${preset}_${scenario}`). `--help` leaves them out
+# of its group list (conf/config.yaml, hydra.help.template) and says so below it.
+INTERNAL_GROUPS = ("preset_scenario",)
+
+
+def help_groups() -> str:
+    """`--help`'s config groups: `group: option, ...` as Hydra's $APP_CONFIG_GROUPS lists them (from
+    the config search path), less INTERNAL_GROUPS; from CONF_DIR's folders when Hydra is not set up."""
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.object_type import ObjectType
+
+    options: dict[str, list[str]] = {}
+    if GlobalHydra.instance().is_initialized():
+        loader = GlobalHydra.instance().config_loader()
+        for group in loader.list_groups(""):
+            options[group] = sorted(loader.get_group_options(group, ObjectType.CONFIG))
+    else:
+        for folder in Path(CONF_DIR).iterdir():
+            options[folder.name] = sorted(f.stem for f in folder.glob("*.yaml")) if folder.is_dir() else []
+    return "\n".join(f"{group}: {', '.join(opts)}" for group, opts in sorted(options.items())
+                     if opts and group != "hydra" and group not in INTERNAL_GROUPS)
+
+
+OmegaConf.register_new_resolver("fleet_ray_help_groups", help_groups, replace=True)
+
 
 def to_run_config(cfg: DictConfig) -> RunConfig:
     """The composed DictConfig as typed dataclasses; their __post_init__ validate every value. A key
