@@ -5,7 +5,7 @@ examples/routes/delivery_loop.csv):
 
 | column | names accepted (case, spaces and brackets ignored) | unit |
 |---|---|---|
-| time (required) | time, time_s, t, seconds, timestamp, datetime | seconds (numbers) or timestamps (ISO strings, datetimes) |
+| time (required) | time, time_s, t, seconds, timestamp, datetime | seconds (numbers, also as text), durations, or timestamps (ISO strings, datetimes) |
 | speed (required) | speed_mps / speed_m/s, speed_kmh / speed_km/h / speed_kph, speed_mph; or speed, velocity, vehicle_speed with `speed_unit` | from the name, else `speed_unit` |
 | grade (optional) | grade_rad; grade_pct / grade_percent / grade_% | rad; percent (rise / run x 100) |
 | elevation (optional, if no grade) | elevation_m, altitude_m, elevation, altitude | m; grade = atan(d elevation / d distance), smoothed |
@@ -13,15 +13,20 @@ examples/routes/delivery_loop.csv):
 Irregular sampling is resampled linearly to 1 Hz from the first sample. A file whose time goes
 backwards or stands still, has a gap longer than `max_gap_s`, a missing value, a negative or
 absurd speed (> 70 m/s after the unit) or a missing column is refused with one ConfigError that
-names the file, the row (1 = the first data row) and the column.
+names the file, the row (1 = the first data row) and the column. So is every other file that is
+not a route (tests/test_route_files_fuzz.py): whatever a file holds, the loader returns a valid
+Route or raises ConfigError, never another exception.
 """
 from __future__ import annotations
 
+import io
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 from fleet_ray.routes.route import MAX_GRADE_RAD, MAX_SPEED_MPS, MIN_SAMPLES, Route
 from fleet_ray.validation import ConfigError
@@ -37,6 +42,7 @@ SPEED_COLUMNS = {  # normalised column name -> unit (None: the caller's speed_un
 }
 GRADE_COLUMNS = {"grade_rad": "rad", "grade_pct": "%", "grade_percent": "%", "grade_%": "%"}
 ELEVATION_COLUMNS = ("elevation_m", "altitude_m", "elevation", "altitude")
+MAX_ROUTE_S = 7 * 86400.0  # one file is one drive: a week is far longer than any (a longer one has a wrong time unit)
 GRADE_STEP_M = 10.0  # distance grid on which elevation is differentiated
 GRADE_WINDOW_M = 100.0  # moving-average window of the elevation along the route (GPS noise)
 
@@ -69,24 +75,61 @@ def expand_route_paths(paths: list[str], key: str = "scenario.route_files") -> l
     return out
 
 
-def _read_table(path: Path) -> pd.DataFrame:
+# Byte-order marks a CSV file may start with (UTF-32 before UTF-16: FF FE 00 00 starts with FF FE).
+_BOMS = ((b"\x00\x00\xfe\xff", "utf-32-be"), (b"\xff\xfe\x00\x00", "utf-32-le"), (b"\xfe\xff", "utf-16-be"),
+         (b"\xff\xfe", "utf-16-le"), (b"\xef\xbb\xbf", "utf-8"))
+
+
+def _csv_bytes(path: Path, data: bytes) -> bytes:
+    """The CSV file as UTF-8 without a byte-order mark: UTF-8 as it is, UTF-16 and UTF-32 with a BOM
+    transcoded; anything else (Latin-1, UTF-16 without a BOM, binary) is refused."""
+    for bom, encoding in _BOMS:
+        if data.startswith(bom):
+            try:
+                return data[len(bom):].decode(encoding).encode("utf-8")
+            except UnicodeError as exc:
+                raise ConfigError(f"route file {str(path)!r}: starts with a {encoding} byte-order mark but is not "
+                                  f"{encoding} text ({exc.reason} at byte {exc.start + len(bom)})") from None
     try:
-        if path.suffix.lower() == ".csv":
+        data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"route file {str(path)!r}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
+                          f"{exc.start}); save it as UTF-8 (or UTF-16 with a byte-order mark)") from None
+    return data
+
+
+def _read_table(path: Path) -> pd.DataFrame:
+    kind = "CSV" if path.suffix.lower() == ".csv" else "Parquet"
+    try:
+        if kind == "CSV":
             from pyarrow import csv
 
-            return csv.read_csv(path).to_pandas()
-        import pyarrow.parquet as pq
+            table = csv.read_csv(io.BytesIO(_csv_bytes(path, path.read_bytes())))
+        else:
+            import pyarrow.parquet as pq
 
-        return pq.read_table(path).to_pandas()
-    except (OSError, ValueError) as exc:  # pyarrow's ArrowInvalid is a ValueError
-        raise ConfigError(f"route file {str(path)!r}: unreadable as {path.suffix[1:].upper()} ({exc})") from None
+            table = pq.ParquetFile(path).read()  # not read_table: its dataset scan refuses duplicate column names
+        return table.to_pandas()
+    except ConfigError:
+        raise
+    except (OSError, ValueError, TypeError, NotImplementedError, pa.ArrowException) as exc:
+        # pyarrow's ArrowInvalid is a ValueError, ArrowTypeError a TypeError, ArrowNotImplementedError a
+        # NotImplementedError (a Parquet type pandas has no column for)
+        raise ConfigError(f"route file {str(path)!r}: unreadable as {kind} ({type(exc).__name__}: "
+                          f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
 
 
 def _find(df: pd.DataFrame, names, path: Path, what: str, required: bool = True) -> str | None:
-    by_norm = {_norm(c): c for c in df.columns}
+    by_norm: dict[str, list] = {}
+    for c in df.columns:
+        by_norm.setdefault(_norm(c), []).append(c)
     for name in names:
         if name in by_norm:
-            return by_norm[name]
+            found = by_norm[name]
+            if len(found) > 1:  # 'time_s' and 'Time (s)', or a name twice: which one is meant?
+                raise ConfigError(f"route file {str(path)!r}: {len(found)} columns are a {what} column "
+                                  f"({[str(c) for c in found]}): expected one")
+            return found[0]
     if required:
         raise ConfigError(f"route file {str(path)!r}: no {what} column (expected one of {list(names)}); "
                           f"its columns are {[str(c) for c in df.columns]}")
@@ -97,27 +140,90 @@ def _row_error(path: Path, row: int, column: str, msg: str) -> ConfigError:
     return ConfigError(f"route file {str(path)!r}, row {row + 1}, column {column!r}: {msg}")
 
 
+def _column(df: pd.DataFrame, column: str) -> pd.Series:
+    col = df[column]
+    return col.astype(object) if isinstance(col.dtype, pd.CategoricalDtype) else col  # a Parquet dictionary column
+
+
+def _cell_float(value) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError, OverflowError):
+        return float("nan")
+
+
 def _numeric(df: pd.DataFrame, column: str, path: Path) -> np.ndarray:
-    values = pd.to_numeric(df[column], errors="coerce").to_numpy(dtype=np.float64)
+    """The column as finite float64; a cell that is no finite number (missing, text, NaN, inf, a value
+    too large for a float) is refused naming its row, and so is a column of booleans, dates or times."""
+    col = _column(df, column)
+    types = pd.api.types
+    if types.is_bool_dtype(col) or types.is_datetime64_any_dtype(col) or types.is_timedelta64_dtype(col):
+        raise _row_error(path, 0, column, f"{str(col.iloc[0])!r} is not a number (a column of {col.dtype})")
+    try:
+        values = pd.to_numeric(col, errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan)
+    except (TypeError, ValueError, OverflowError):  # cells pandas cannot convert at all (lists, bytes, ...)
+        values = np.array([_cell_float(v) for v in col], dtype=np.float64)
     bad = ~np.isfinite(values)
     if bad.any():
         i = int(np.argmax(bad))
-        raise _row_error(path, i, column, f"{str(df[column].iloc[i])!r} is not a number (missing or malformed value)")
+        raise _row_error(path, i, column, f"{str(col.iloc[i])!r} is not a number (missing or malformed value)")
     return values
 
 
+_PER_SECOND = {"s": 1.0, "ms": 1e3, "us": 1e6, "ns": 1e9}
+
+
 def _seconds(df: pd.DataFrame, column: str, path: Path) -> np.ndarray:
-    col = df[column]
-    if pd.api.types.is_numeric_dtype(col) and not pd.api.types.is_bool_dtype(col):
+    """Seconds since the first row from numbers of seconds, durations, or timestamps (ISO text, datetimes;
+    with time zones, in UTC)."""
+    col = _column(df, column)
+    types = pd.api.types
+    if types.is_numeric_dtype(col) and not types.is_bool_dtype(col):
+        t = _numeric(df, column, path)
+    elif types.is_timedelta64_dtype(col):  # a Parquet duration: time since the start
+        bad = col.isna().to_numpy()
+        if bad.any():
+            raise _row_error(path, int(np.argmax(bad)), column, "a missing duration")
+        t = col.dt.total_seconds().to_numpy(dtype=np.float64)
+    elif not (types.is_bool_dtype(col) or types.is_datetime64_any_dtype(col)) and _all_numbers(col):  # text cells that are numbers (a Parquet string column)
         t = _numeric(df, column, path)
     else:
-        stamps = pd.to_datetime(col, errors="coerce", utc=True)
+        if types.is_bool_dtype(col):
+            stamps = pd.Series(pd.NaT, index=col.index, dtype="datetime64[ns, UTC]")
+        else:
+            try:
+                with warnings.catch_warnings():  # "could not infer format": each cell is parsed on its own then
+                    warnings.simplefilter("ignore", UserWarning)
+                    stamps = pd.to_datetime(col, errors="coerce", utc=True)
+            except (TypeError, ValueError, OverflowError):  # cells that are not text or datetimes (times of day, ...)
+                stamps = pd.Series([_cell_stamp(v) for v in col], index=col.index, dtype="datetime64[ns, UTC]")
         bad = stamps.isna().to_numpy()
         if bad.any():
             i = int(np.argmax(bad))
             raise _row_error(path, i, column, f"{str(col.iloc[i])!r} is neither a number of seconds nor a timestamp")
-        t = (stamps - stamps.iloc[0]).dt.total_seconds().to_numpy(dtype=np.float64)
+        # float seconds from the stamps' own unit: a difference of datetimes can overflow int64 nanoseconds
+        stamps_np = stamps.dt.tz_localize(None).to_numpy()
+        unit = np.datetime_data(stamps_np.dtype)[0]
+        t = stamps_np.view(np.int64).astype(np.float64) / _PER_SECOND[unit]
     return t - t[0]
+
+
+def _all_numbers(col: pd.Series) -> bool:
+    """Whether every cell of a column of text (or objects) is a finite number."""
+    try:
+        return bool(np.isfinite(pd.to_numeric(col, errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan)).all())
+    except (TypeError, ValueError, OverflowError):
+        return False
+
+
+def _cell_stamp(value) -> pd.Timestamp:
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            stamp = pd.to_datetime(value, errors="coerce", utc=True)
+        return stamp if isinstance(stamp, pd.Timestamp) else pd.NaT
+    except (TypeError, ValueError, OverflowError):
+        return pd.NaT
 
 
 def _speed_unit(column: str, given: str, path: Path) -> str:
@@ -160,7 +266,11 @@ def grade_from_elevation(distance_m: np.ndarray, elevation_m: np.ndarray) -> np.
 
 def read_route_file(path: str | Path, speed_unit: str = "", max_gap_s: float = 10.0, name: str | None = None) -> Route:
     """The route in a CSV or Parquet telematics file, resampled to 1 Hz (module docstring)."""
-    path = Path(path)
+    with np.errstate(over="ignore", invalid="ignore"):  # huge values overflow to inf, which the checks refuse
+        return _read_route_file(Path(path), speed_unit, max_gap_s, name)
+
+
+def _read_route_file(path: Path, speed_unit: str, max_gap_s: float, name: str | None) -> Route:
     if not path.is_file():
         raise ConfigError(f"route file {str(path)!r} does not exist")
     df = _read_table(path)
@@ -188,6 +298,9 @@ def read_route_file(path: str | Path, speed_unit: str = "", max_gap_s: float = 1
         i = int(np.argmax(v > MAX_SPEED_MPS))
         raise _row_error(path, i, v_col, f"speed {raw[i]:.6g} {unit} ({v[i]:.1f} m/s) is above {MAX_SPEED_MPS:g} m/s "
                          "(is the unit right?)")
+    if not t[-1] <= MAX_ROUTE_S:  # before the 1 Hz grid is allocated (inf and NaN too)
+        raise ConfigError(f"route file {str(path)!r}: {t[-1]:.6g} s long, expected at most {MAX_ROUTE_S:.0f} s "
+                          f"(7 days: one file is one drive; is the time in seconds?)")
     grid = np.arange(0.0, np.floor(t[-1]) + 1.0)
     if len(grid) < MIN_SAMPLES:
         raise ConfigError(f"route file {str(path)!r}: {t[-1]:.6g} s long, expected at least {MIN_SAMPLES} s")
@@ -208,11 +321,15 @@ def read_route_file(path: str | Path, speed_unit: str = "", max_gap_s: float = 1
             z = np.interp(grid, t, _numeric(df, e_col, path))
             distance = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]))])
             grade = grade_from_elevation(distance, z)
-            if (np.abs(grade) > MAX_GRADE_RAD).any():
-                i = int(np.argmax(np.abs(grade) > MAX_GRADE_RAD))
+            steep = ~(np.abs(grade) <= MAX_GRADE_RAD)  # NaN too: huge elevations overflow the differences
+            if steep.any():
+                i = int(np.argmax(steep))
                 raise ConfigError(f"route file {str(path)!r}, column {e_col!r}: the elevation gives a grade of "
                                   f"{grade[i]:.3f} rad at {grid[i]:.0f} s, expected |grade| <= {MAX_GRADE_RAD} rad "
                                   "(is it in metres?)")
         else:
             grade = np.zeros_like(speed)
-    return Route(name or path.stem, speed, grade)
+    try:
+        return Route(name or path.stem, speed, grade)
+    except ConfigError as exc:  # every check above should have caught it first; still name the file
+        raise ConfigError(f"route file {str(path)!r}: {exc}") from None
