@@ -1,6 +1,7 @@
 """One way to write a file so that a reader sees either the old file or the whole new one."""
 from __future__ import annotations
 
+import errno
 import os
 import secrets
 from pathlib import Path
@@ -10,6 +11,22 @@ from typing import BinaryIO, Callable
 # usual 022), so other users, a TensorBoard run as another user, an NFS share or a Docker host mount
 # can read the run's files. (tempfile.mkstemp asks for 0o600: private files.)
 FILE_MODE = 0o666
+
+
+class WriteError(OSError):
+    """A write that failed (a full disk, ENOSPC; an I/O error, EIO; ...), naming the file it was for.
+    The file is as it was before the write (write_atomic), so a run stopped by it resumes."""
+
+    def __init__(self, path: str | Path, cause: OSError):
+        super().__init__(cause.errno, cause.strerror or str(cause))
+        self.path = self.filename = str(path)
+
+    def __str__(self) -> str:
+        code = errno.errorcode.get(self.errno or 0)
+        return f"cannot write {self.path}: {self.strerror}" + (f" ({code})" if code else "")
+
+    def __reduce__(self):  # pickled whole (a Ray actor's write error reaches the driver as this)
+        return WriteError, (self.path, OSError(self.errno, self.strerror))
 
 
 def _create_beside(path: Path) -> tuple[int, Path]:
@@ -26,19 +43,25 @@ def _create_beside(path: Path) -> tuple[int, Path]:
 def write_atomic(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
     """`write(f)` into a temporary file beside `path`, fsync, then rename it over `path` (a crash
     leaves the old file or none, never half of one; the temporary file is removed on failure).
-    The file gets the mode a plain open() would give it: 0o666 less the umask."""
+    The file gets the mode a plain open() would give it: 0o666 less the umask. An OSError on the
+    way (a full disk, an I/O error) is raised as WriteError naming `path`."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = _create_beside(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = _create_beside(path)
+    except OSError as err:
+        raise WriteError(path, err) from err
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(err, OSError) and not isinstance(err, WriteError):
+            raise WriteError(path, err) from err
         raise
 
 

@@ -25,6 +25,7 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from fleet_ray.atomic import WriteError
 from fleet_ray.config import RunConfig, check_known_keys, unknown_key, unknown_key_error
 from fleet_ray.validation import ConfigError
 
@@ -151,6 +152,21 @@ def hydra_main(cfg: DictConfig) -> dict:
         _discard_if_only_hydra(run_dir)
         print(f"fleet-ray-train: {exc}", file=sys.stderr)
         sys.exit(2)
+    except WriteError as exc:  # a full disk, an I/O error: one line, the folder as it was before the write
+        print(f"fleet-ray-train: {write_error_line(exc)}", file=sys.stderr)
+        sys.exit(WRITE_FAILED)
+
+
+WRITE_FAILED = 74  # sysexits.h EX_IOERR: a write to the run folder failed
+
+
+def write_error_line(exc: BaseException) -> str:
+    """The one line a failed write stops the run with (a Ray actor's WriteError arrives wrapped in a
+    RayTaskError whose text is a traceback; its cause is the WriteError)."""
+    cause = getattr(exc, "cause", None)
+    err = cause if isinstance(cause, WriteError) else exc
+    return (f"{err}; the run stopped there, with every row and checkpoint written before it intact: free space "
+            "(or fix the device), then continue it with resume=true")
 
 
 HYDRA_ONLY = {".hydra"}  # what Hydra writes into a run folder before the job starts (with *.log)

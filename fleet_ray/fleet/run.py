@@ -1,6 +1,7 @@
 """`run(cfg, run_dir)`: one fleet run from a typed RunConfig to a finished run folder."""
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -113,8 +114,10 @@ def reference_figures(cfg: RunConfig, route, run_dir: Path) -> dict[str, Any]:
 def run(cfg: RunConfig, run_dir: Path, quiet: bool = False) -> dict[str, Any]:
     """Train the fleet per cfg (serial, local Ray or cluster); write the run folder; return the summary.
 
-    The folder is held for the run (run.lock; a second run there is refused while this one lives), and
-    a resume whose config changes results is refused (config.json; fleet_ray.fleet.run_folder)."""
+    The folder is held for the run (run.lock; a second run there is refused while this one lives), a
+    resume whose config changes results is refused (config.json; fleet_ray.fleet.run_folder), and a
+    write that fails (a full disk) stops the run with WriteError naming the file, everything written
+    before it intact, so resume=true continues once there is space again."""
     run_dir = Path(run_dir)
     created = not run_dir.exists()
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -202,6 +205,10 @@ def _run(cfg: RunConfig, run_dir: Path, quiet: bool) -> dict[str, Any]:
             ray_stats = run_ray(cfg, run_dir, start, spaces, done, on_route, outputs.on_coordinator, progress=progress)
     except KeyboardInterrupt as exc:
         interrupted = exc
+    except BaseException:  # e.g. WriteError (a full disk): stop here, without writing more
+        with contextlib.suppress(Exception):
+            outputs.tb.close()
+        raise
     finally:
         progress.close()
         if previous is not None:

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any, Mapping
 
-from fleet_ray.atomic import FILE_MODE, write_text_atomic
+from fleet_ray.atomic import FILE_MODE, WriteError, write_text_atomic
 from fleet_ray.config import RunConfig
 from fleet_ray.schemes import scheme
 from fleet_ray.validation import ConfigError
@@ -227,10 +227,13 @@ class RunLock:
                         else "unreadable")
                 log.warning("%s: taking over a stale lock (%s)", self.path, what)
             data = json.dumps(self.me, sort_keys=True).encode()
-            os.ftruncate(fd, 0)
-            os.lseek(fd, 0, os.SEEK_SET)
-            os.write(fd, data)
-            os.fsync(fd)
+            try:
+                os.ftruncate(fd, 0)
+                os.lseek(fd, 0, os.SEEK_SET)
+                os.write(fd, data)
+                os.fsync(fd)
+            except OSError as err:
+                raise WriteError(self.path, err) from err
         finally:
             os.close(fd)
 
