@@ -1,6 +1,7 @@
 """Tiny fleet configurations for tests (seconds per run on 2 cores)."""
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from fleet_ray.agents.config import MPOConfig
@@ -53,3 +54,16 @@ def tb_hparams(tb_dir: Path) -> tuple[dict[str, object], set[str]]:
                 elif value.tag == metadata.EXPERIMENT_TAG:
                     metrics |= {m.name.tag for m in metadata.parse_experiment_plugin_data(content).metric_infos}
     return hparams, metrics
+
+
+def train_cli(monkeypatch, capsys, *argv: str) -> tuple[int, str]:
+    """fleet-ray-train in this process: (exit status, stderr)."""
+    import fleet_ray.train as train
+
+    monkeypatch.setattr(sys, "argv", ["fleet-ray-train", *argv])
+    try:
+        train.main()
+        code = 0
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    return code, capsys.readouterr().err

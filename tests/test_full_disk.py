@@ -17,21 +17,11 @@ import fleet_ray.atomic as atomic
 import fleet_ray.train as train
 from fleet_ray.atomic import WriteError, write_text_atomic
 from fleet_ray.fleet.run_folder import LOCK_FILE
+from fleet_config import train_cli
 
 KEYS = ["vehicle", "route_idx"]
 STABLE = ["vehicle", "route_idx", "route_name", "reward_per_step", "mpg", "accel_rmse", "shifts_per_km", "fuel_g",
           "group_version"]
-
-
-def _cli(monkeypatch, capsys, *argv: str) -> tuple[int, str]:
-    """fleet-ray-train in this process: (exit status, stderr)."""
-    monkeypatch.setattr(sys, "argv", ["fleet-ray-train", *argv])
-    try:
-        train.main()
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    return code, capsys.readouterr().err
 
 
 def _argv(run_dir: Path, bc_cache: Path, *extra: str) -> list[str]:
@@ -112,7 +102,7 @@ def test_a_full_disk_stops_the_run_with_one_line_and_resume_finishes_it(
         tmp_path, bc_cache, monkeypatch, capsys, uninterrupted, target, code, nth, lost_path):
     run_dir = tmp_path / "run"
     disk = FullDisk(monkeypatch, target, code, nth)
-    status, err = _cli(monkeypatch, capsys, *_argv(run_dir, bc_cache))
+    status, err = train_cli(monkeypatch, capsys, *_argv(run_dir, bc_cache))
     assert status == train.WRITE_FAILED == 74, err[-3000:]
     assert disk.failed[0] == str(run_dir / lost_path)
     line = err.strip().splitlines()[-1]
@@ -135,7 +125,7 @@ def test_a_full_disk_stops_the_run_with_one_line_and_resume_finishes_it(
         assert not (run_dir / lost_path).exists()
 
     disk.remove()  # space again
-    status, err = _cli(monkeypatch, capsys, *_argv(run_dir, bc_cache, "resume=true"))
+    status, err = train_cli(monkeypatch, capsys, *_argv(run_dir, bc_cache, "resume=true"))
     assert status == 0, err[-3000:]
     m = pd.read_parquet(run_dir / "metrics.parquet")
     assert sorted(zip(m.vehicle, m.route_idx)) == sorted(zip(uninterrupted.vehicle, uninterrupted.route_idx))

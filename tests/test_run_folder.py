@@ -20,18 +20,7 @@ from fleet_ray.config import RayConfig, RunConfig
 from fleet_ray.fleet.run import run
 from fleet_ray.fleet.run_folder import CONFIG_FILE, LOCK_FILE, RunLock, config_changes, flat_config
 from fleet_ray.validation import ConfigError
-from fleet_config import tiny_config
-
-
-def _cli(monkeypatch, capsys, *argv: str) -> tuple[int, str]:
-    """fleet-ray-train in this process: (exit status, stderr)."""
-    monkeypatch.setattr(sys, "argv", ["fleet-ray-train", *argv])
-    try:
-        train.main()
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    return code, capsys.readouterr().err
+from fleet_config import tiny_config, train_cli
 
 
 def test_a_resume_that_changes_results_is_refused_naming_the_keys_and_an_allowed_change_passes(
@@ -39,13 +28,13 @@ def test_a_resume_that_changes_results_is_refused_naming_the_keys_and_an_allowed
     run_dir = tmp_path / "run"
     base = ["preset=smoke", "ray=serial", "fleet.size=1", "fleet.num_routes=1", f"bc_cache_dir={bc_cache}",
             f"hydra.run.dir={run_dir}"]
-    code, err = _cli(monkeypatch, capsys, *base)
+    code, err = train_cli(monkeypatch, capsys, *base)
     assert code == 0, err[-3000:]
     saved = json.loads((run_dir / CONFIG_FILE).read_text())
     assert saved["seed"] == 0 and saved["fleet"]["num_routes"] == 1
     before = pd.read_parquet(run_dir / "metrics.parquet")
 
-    code, err = _cli(monkeypatch, capsys, *base, "resume=true", "seed=1", "agent.actor_lr=0.0002",
+    code, err = train_cli(monkeypatch, capsys, *base, "resume=true", "seed=1", "agent.actor_lr=0.0002",
                      "fleet.num_routes=2")
     assert code == 2
     line = err.strip().splitlines()[-1]
@@ -57,7 +46,7 @@ def test_a_resume_that_changes_results_is_refused_naming_the_keys_and_an_allowed
     assert not (run_dir / LOCK_FILE).exists()
 
     # More routes, other Ray resources: allowed; the run goes on to the rows of the longer run.
-    code, err = _cli(monkeypatch, capsys, *base, "resume=true", "fleet.num_routes=2", "ray.max_restarts=5")
+    code, err = train_cli(monkeypatch, capsys, *base, "resume=true", "fleet.num_routes=2", "ray.max_restarts=5")
     assert code == 0, err[-3000:]
     m = pd.read_parquet(run_dir / "metrics.parquet")
     assert sorted(zip(m.vehicle, m.route_idx)) == [(0, 0), (0, 1)]
@@ -67,7 +56,7 @@ def test_a_resume_that_changes_results_is_refused_naming_the_keys_and_an_allowed
     assert json.loads((run_dir / CONFIG_FILE).read_text())["fleet"]["num_routes"] == 2
 
     # Fewer routes than the checkpoints hold would leave rows beyond the run's end: refused.
-    code, err = _cli(monkeypatch, capsys, *base, "resume=true")
+    code, err = train_cli(monkeypatch, capsys, *base, "resume=true")
     assert code == 2 and "fleet.num_routes=1: expected at least the 2 routes" in err
 
 
