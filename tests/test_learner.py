@@ -398,3 +398,38 @@ def test_the_vehicle_uses_its_learner_through_the_vehicle_learner_interface_only
             elif isinstance(base, ast.Name) and base.id == "learner":
                 used.add(node.attr)
     assert used and used <= members, sorted(used - members)
+
+
+@pytest.mark.parametrize("halflife, scales", [(0.0, [1.0, 1.0, 1.0]), (3.0, [1.0, 0.75, 0.6])])
+def test_the_policy_step_schedule_scales_every_policy_kl_bound(monkeypatch, halflife, scales):
+    """After n policy steps each E-step and M-step bound the losses receive is the configured one times
+    1 / (1 + n / H); H = 0 leaves them constant. The anchor's bounds are not scheduled."""
+    from fleet_ray.agents import mpo
+    seen: dict[str, list[float]] = {}
+
+    def spy(name, fn, *positions):
+        def wrapped(*args):
+            seen.setdefault(name, []).append(tuple(float(args[i]) for i in positions))
+            return fn(*args)
+        monkeypatch.setattr(mpo, name, wrapped)
+    spy("estep_weights", mpo.estep_weights, 2)
+    spy("categorical_estep_exact", mpo.categorical_estep_exact, 3)
+    spy("gaussian_mstep_loss", mpo.gaussian_mstep_loss, 8, 9)
+    spy("categorical_mstep_loss", mpo.categorical_mstep_loss, 5)
+    spy("anchor_kl_loss", mpo.anchor_kl_loss, 8, 9)
+    cfg = small_cfg(policy_step_halflife=halflife, discrete_estep="exact")
+    learner = MPOLearner(OBS, SPACES["hybrid"], cfg, seed=0)
+    learner.set_anchor(learner.policy_weights())
+    fill(learner, SPACES["hybrid"])
+    diag = learner.update()
+    assert diag["bound_scale"] == pytest.approx(sum(scales) / 3)
+
+    def scheduled(*bounds):
+        return [tuple(pytest.approx(s * b) for b in bounds) for s in scales]
+    assert seen["estep_weights"] == scheduled(cfg.xi_continuous)
+    assert seen["categorical_estep_exact"] == scheduled(cfg.xi_discrete)
+    assert seen["gaussian_mstep_loss"] == scheduled(cfg.epsilon_mean, cfg.epsilon_stddev)
+    assert seen["categorical_mstep_loss"] == scheduled(cfg.epsilon_discrete)
+    assert seen["anchor_kl_loss"] == [(cfg.anchor_kl_continuous, cfg.anchor_kl_discrete)] * 3
+    with pytest.raises(ConfigError, match="agent.policy_step_halflife"):
+        small_cfg(policy_step_halflife=-1.0)

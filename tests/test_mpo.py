@@ -147,3 +147,12 @@ def test_group_kl_gradient_reaches_only_the_agent():
                                 torch.zeros(2, 0), 0.8, 0.6, 0.0, 0.0, torch.ones(2))
     loss.backward()
     assert mean.grad.abs().sum() > 0 and g_mean.grad is None
+
+
+def test_step_bound_scale_halves_at_the_halflife_and_is_one_when_off():
+    assert mpo.step_bound_scale(0, 800.0) == 1.0
+    assert mpo.step_bound_scale(800, 800.0) == 0.5
+    assert mpo.step_bound_scale(2400, 800.0) == 0.25
+    assert mpo.step_bound_scale(10**6, 0.0) == 1.0
+    with pytest.raises(ValueError, match="halflife"):
+        mpo.step_bound_scale(5, -1.0)

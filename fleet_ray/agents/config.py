@@ -35,6 +35,9 @@ class MPOConfig:
     # How the group KL enters the policy loss: "band" (lambda * max(0, KL - eps_g) per part) or "penalty"
     # (lambda_d KL_d + lambda_c times the mean part of the torque KL, always acting; the tolerances unused).
     group_kl_form: str = "band"
+    # H: every policy KL bound (xi_c, xi_d, eps_mu, eps_sigma, eps_d) scaled by 1 / (1 + n / H) after n
+    # policy steps (a two-timescale schedule; docs/learner.md, "The step schedule"). 0 = constant bounds (the paper's).
+    policy_step_halflife: float = 0.0
     # Trust region around the starting policy (docs/learner.md, "The anchor"): E KL(pi_0 || pi) per part.
     # 0 switches a part's bound off (the paper's plain MPO).
     anchor_kl_continuous: float = 0.001  # eps_ac: bound of the torque part
@@ -93,6 +96,8 @@ class MPOConfig:
                 self.group_kl_tolerance_continuous, ">= 0")
         for name in ("anchor_kl_continuous", "anchor_kl_discrete"):
             require(getattr(self, name) >= 0, f"agent.{name}", getattr(self, name), "a KL bound >= 0 (0 = off)")
+        require(self.policy_step_halflife >= 0, "agent.policy_step_halflife", self.policy_step_halflife,
+                "a number of policy steps >= 0 (0 = constant bounds)")
         require_positive("agent.init_alpha_anchor", self.init_alpha_anchor)
         require(self.bc_critic_steps >= 0, "agent.bc_critic_steps", self.bc_critic_steps, "an integer >= 0")
         require(self.bc_critic_ensemble >= 1, "agent.bc_critic_ensemble", self.bc_critic_ensemble, "an integer >= 1")

@@ -341,11 +341,13 @@ class MPOLearner:
         Its diagnostics go into `diag`."""
         cfg, K = self.cfg, self.spec.n_disc
         temp = mpo.positive(self.duals.temperature)
+        scale = self._bound_scale()
+        diag["bound_scale"] = torch.tensor(scale)
         loss = torch.zeros((), device=self.device)
         w_c = w_d = e.q
         d_e = e.disc
         if self.spec.n_cont:
-            w_c, loss_t, d = mpo.estep_weights(e.q, temp[0], cfg.xi_continuous, e.mask)
+            w_c, loss_t, d = mpo.estep_weights(e.q, temp[0], scale * cfg.xi_continuous, e.mask)
             loss = loss + loss_t
             diag.update(temperature_c=d["temperature"], kl_estep_c=d["kl_estep"])
         if K and cfg.discrete_estep == "exact":
@@ -356,11 +358,11 @@ class MPOLearner:
                 q_k = self.target_critic.score_samples(e.states, e.mean.clamp(-1, 1).expand(K, -1, -1), d_e,
                                                        cfg.sample_eval_chunk_rows, self.sample_dtype,
                                                        cfg.fused_elu)  # [K, NT]
-            w_d, loss_t, d = mpo.categorical_estep_exact(q_k, e.logits, temp[1], cfg.xi_discrete, e.mask)
+            w_d, loss_t, d = mpo.categorical_estep_exact(q_k, e.logits, temp[1], scale * cfg.xi_discrete, e.mask)
             loss = loss + loss_t
             diag.update(temperature_d=d["temperature"], kl_estep_d=d["kl_estep"])
         elif K:
-            w_d, loss_t, d = mpo.estep_weights(e.q, temp[1], cfg.xi_discrete, e.mask)
+            w_d, loss_t, d = mpo.estep_weights(e.q, temp[1], scale * cfg.xi_discrete, e.mask)
             loss = loss + loss_t
             diag.update(temperature_d=d["temperature"], kl_estep_d=d["kl_estep"])
         return w_c, w_d, d_e, loss
@@ -371,13 +373,14 @@ class MPOLearner:
         the group KL term (paper Eq. (agent)) and the anchor to the starting policy, from the one online
         forward on the first T states of each sequence (summed in that order). Its diagnostics go into
         `diag`."""
-        cfg = self.cfg
+        cfg, scale = self.cfg, self._bound_scale()
         mean, std, logits = self.policy(e.states)  # the one online forward: M-step, KLs and group KL
         loss_c, d_c = mpo.gaussian_mstep_loss(mean, std, e.mean, e.std, e.cont, w_c,
                                               mpo.positive(self.duals.alpha_mean), mpo.positive(self.duals.alpha_std),
-                                              cfg.epsilon_mean, cfg.epsilon_stddev, e.mask)
+                                              scale * cfg.epsilon_mean, scale * cfg.epsilon_stddev, e.mask)
         loss_d, d_d = mpo.categorical_mstep_loss(logits, e.logits, d_e, w_d,
-                                                 mpo.positive(self.duals.alpha_discrete), cfg.epsilon_discrete, e.mask)
+                                                 mpo.positive(self.duals.alpha_discrete), scale * cfg.epsilon_discrete,
+                                                 e.mask)
         loss = loss + loss_c + loss_d
         diag.update(d_c, **d_d)
         if self.spec.n_cont:  # the torque exploration the vehicle drives with (its drift shows in the anchor KL)
@@ -399,6 +402,10 @@ class MPOLearner:
             loss = loss + loss_a
             diag.update(d_a)
         return loss
+
+    def _bound_scale(self) -> float:
+        """The factor on the policy's KL bounds now (`mpo.step_bound_scale` of the policy steps taken)."""
+        return mpo.step_bound_scale(self.counters["policy_steps"], self.cfg.policy_step_halflife)
 
     def _apply(self, loss: torch.Tensor, optimisers: list[torch.optim.Optimizer], params) -> bool:
         """Backward, clip `params`' gradient norm, step; a non-finite loss or gradient skips the step

@@ -47,6 +47,17 @@ def categorical_kl(logits_p: torch.Tensor, logits_q: torch.Tensor) -> torch.Tens
     return (logp.exp() * (logp - logq)).sum(-1)
 
 
+def step_bound_scale(policy_steps: int, halflife: float) -> float:
+    """The factor on every policy KL bound after `policy_steps` policy steps: 1 / (1 + n / H), or 1 for
+    H = 0. Not in the paper (its bounds are constant): a two-timescale schedule in the sense of Konda &
+    Tsitsiklis, "Actor-Critic Algorithms" (2000), where the policy's steps shrink against the critic's.
+    A step's size grows as the square root of its KL bound, so noise in the critic's action gaps adds up
+    as sum(1 / (1 + n / H)) ~ H log n while a gap of one sign is followed as ~ sqrt(H n)."""
+    if halflife < 0 or policy_steps < 0:
+        raise ValueError(f"policy_steps ({policy_steps}) and halflife ({halflife}) must be >= 0")
+    return 1.0 if halflife == 0 else 1.0 / (1.0 + policy_steps / halflife)
+
+
 def estep_weights(q_values: torch.Tensor, temperature: torch.Tensor, epsilon: float,
                   mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, Diag]:
     """E-step, MPO Eq. (7)-(9): q(a|s) ∝ pi_k(a|s) exp(Q/eta) over M samples, and the temperature dual.
