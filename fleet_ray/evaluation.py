@@ -100,17 +100,18 @@ def trained_policies(run_dir: Path, cfg, which: str = "all") -> dict[str, tuple[
 
     out: dict[str, tuple[dict, str]] = {}
     root = run_dir / "checkpoints"
+    published = scheme(cfg.algo)  # the run's scheme says where its checkpoints keep the group policies
+    own_groups = which in ("all", "group") and published.own_group_policy is not None
     for i in range(cfg.fleet.size):
         ckpt = CheckpointDir(root / f"vehicle_{i}")
-        found = ckpt.load_latest(buffer=False) if which in ("all", "vehicles") or scheme(cfg.algo).distils_from_peers \
-            else None
+        found = ckpt.load_latest(buffer=False) if which in ("all", "vehicles") or own_groups else None
         if found is None:
             continue
         if which in ("all", "vehicles"):
             out[f"vehicle_{i}"] = (found[1]["learner"]["policy"], str(ckpt.paths()[-1]))
-        if which in ("all", "group") and found[1].get("peer") is not None:  # algo=peer: the vehicle's own group policy
-            out[f"group_of_vehicle_{i}"] = (found[1]["peer"]["learner"]["net"], str(ckpt.paths()[-1]))
-    published = scheme(cfg.algo)  # the run's scheme says where its coordinator's checkpoint keeps the policies
+        own = published.own_group_policy(found[1]) if own_groups else None  # algo=peer: its own group policy
+        if own is not None:
+            out[f"group_of_vehicle_{i}"] = (own, str(ckpt.paths()[-1]))
     if which in ("all", "group") and published.has_coordinator:
         ckpt = CheckpointDir(root / "coordinator")
         found = ckpt.load_latest()

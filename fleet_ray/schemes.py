@@ -53,6 +53,9 @@ class Scheme:
     # Each vehicle distils its own group policy (fleet_ray.fleet.peer.PeerGroup) from its own latest
     # contribution and those of sharing.peers peers, offered to each other without a coordinator.
     distils_from_peers: bool = False
+    # Reads a vehicle's own group policy out of its checkpoint (what fleet_ray.fleet.peer keeps under
+    # "peer"; fleet-ray-eval; None before its first distillation); None where no vehicle keeps one.
+    own_group_policy: "Callable[[Mapping[str, Any]], Mapping[str, torch.Tensor] | None] | None" = None
 
     @property
     def has_coordinator(self) -> bool:
@@ -114,6 +117,11 @@ def _central_policy(state):
     return [state["learner"]["policy"]]
 
 
+def _own_group_policy(vehicle_state):
+    peer = vehicle_state.get("peer")
+    return None if peer is None else peer["learner"]["net"]
+
+
 SCHEME_TABLE: dict[str, Scheme] = {s.name: s for s in (
     Scheme("individual", learns_locally=True, regularised_by_group=False, sends_contribution=False,
            sends_experience=False, takes_central_at_route_start=False, evaluates_central=False),
@@ -131,7 +139,7 @@ SCHEME_TABLE: dict[str, Scheme] = {s.name: s for s in (
            coordinator=_central_learner, published_name="central", published_policies=_central_policy),
     Scheme("peer", learns_locally=True, regularised_by_group=True, sends_contribution=True,
            sends_experience=False, takes_central_at_route_start=False, evaluates_central=False,
-           distils_from_peers=True),
+           distils_from_peers=True, own_group_policy=_own_group_policy),
 )}
 SCHEMES = tuple(SCHEME_TABLE)
 
