@@ -6,8 +6,9 @@ MPOLearner` works as before; PEP 562 module `__getattr__`).
 """
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from fleet_ray.lazy import lazy_members
 
 from fleet_ray.agents.config import MPOConfig
 
@@ -30,14 +31,4 @@ _LAZY = {  # name -> the module that defines it (imports torch)
 __all__ = ["ActionSpec", "CriticNet", "MPOConfig", "MPOLearner", "PolicyNet", "ReplayBuffer", "clone_oem_policy",
            "clone_policy"]
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name]), name)
-        globals()[name] = value  # imported once
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_members(__name__, _LAZY, __all__)

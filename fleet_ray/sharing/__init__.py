@@ -6,8 +6,9 @@ GroupPolicyLearner` works as before; PEP 562 module `__getattr__`, as in fleet_r
 """
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from fleet_ray.lazy import lazy_members
 
 from fleet_ray.sharing.config import SharingConfig
 
@@ -22,14 +23,4 @@ _LAZY = {  # name -> the module that defines it (imports torch)
 
 __all__ = ["CentralLearner", "GroupPolicyLearner", "SharingConfig"]
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name]), name)
-        globals()[name] = value  # imported once
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_members(__name__, _LAZY, __all__)
