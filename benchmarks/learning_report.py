@@ -7,7 +7,9 @@ routes of the fleet mean with the min-max over vehicles and routes, and the chec
 - no collapse: every vehicle at every evaluation has reward/step >= its start - 0.02 and
   shifts/km <= 3x the shipped controller's;
 - improvement (shared): last-5 fleet mean reward/step better than the shipped controller's and at
-  least half-way to the tuned anchor, MPG >= shipped, accel RMSE <= shipped + 0.02.
+  least half-way to the tuned anchor, MPG >= shipped, accel RMSE <= shipped + 0.02;
+- lasting (`--blocks` prints it): the headroom closed per block of 10 routes, and whether the last
+  block keeps at least 60 % with no block after the best more than 10 points below it.
 """
 from __future__ import annotations
 
@@ -40,9 +42,31 @@ def verdicts(run: dict, ref: dict) -> dict:
         "worst_vehicle_drop_from_start": worst_drop, "max_vehicle_shifts_per_km": max_shifts,
         "no_collapse": bool(worst_drop >= -0.02 and max_shifts <= 3.0 * shipped["shifts_per_km"]),
         "fraction_of_headroom_closed": closed,
+        "lasting": lasting(run, ref),
         "improvement": bool(last5["reward_per_step"] > shipped["reward_per_step"] and last5["reward_per_step"] >= half
                             and last5["mpg"] >= shipped["mpg"] and last5["accel_rmse"] <= shipped["accel_rmse"] + 0.02),
     }
+
+
+def lasting(run: dict, ref: dict, block: int = 10, spread_from: int = 30) -> dict:
+    """Whether a run keeps its gains (the issue "Learning that lasts"): the fleet mean's share of the
+    shipped -> tuned headroom per block of `block` learned routes, the best block, the largest fall of a
+    later block below it, and the spread across vehicles (max - min reward/step) averaged over the
+    learned routes from `spread_from` on. `keeps` = the last full block at least 60 % and no later block
+    more than 10 points below the best."""
+    learned, shipped, tuned = run["routes"][1:], ref["shipped"]["reward_per_step"], ref["tuned"]["reward_per_step"]
+    share = [100.0 * (r["reward_per_step"]["mean"] - shipped) / (tuned - shipped) for r in learned]
+    blocks = [float(np.mean(share[i:i + block])) for i in range(0, len(share) - block + 1, block)]
+    if not blocks:
+        return {"blocks": [], "keeps": False}
+    best = int(np.argmax(blocks))
+    fall = min([b - blocks[best] for b in blocks[best + 1:]], default=0.0)
+    late = learned[spread_from:]
+    spread = float(np.mean([max(v["reward_per_step"] for v in r["vehicles"]) - min(v["reward_per_step"] for v in r["vehicles"])
+                            for r in late])) if late else float("nan")
+    return {"blocks": blocks, "best_block": best, "last_block": blocks[-1], "fall_after_best": fall,
+            "spread_from_route": spread_from, "spread": spread,
+            "keeps": bool(blocks[-1] >= 60.0 and fall >= -10.0)}
 
 
 def main() -> None:
@@ -54,6 +78,9 @@ def main() -> None:
                          "seed and settings is deterministic, so its first N routes are the N-route run")
     ap.add_argument("--by-scheme", action="store_true",
                     help="also a table per scheme over its seeds: mean [min, max over seeds] of the last-5 figures")
+    ap.add_argument("--blocks", action="store_true",
+                    help="also the headroom closed per block of 10 routes, the fall after the best block and the "
+                         "spread across vehicles from route 30 (whether the run keeps its gains)")
     args = ap.parse_args()
     out, ref = [], None
     for f in args.files:
@@ -78,6 +105,17 @@ def main() -> None:
               f"[{b['reward_per_step'][0]:.4f}, {b['reward_per_step'][1]:.4f}] | {l5['mpg']:.2f} | {l5['accel_rmse']:.3f} | "
               f"{l5['shifts_per_km']:.2f} | {100 * v['fraction_of_headroom_closed']:.0f} % | {v['worst_vehicle_drop_from_start']:+.4f} | "
               f"{v['max_vehicle_shifts_per_km']:.2f} | {'yes' if v['no_collapse'] else 'NO'} | {'yes' if v['improvement'] else 'no'} |")
+    if args.blocks:
+        print("\n| scheme | seed | headroom closed per block of 10 routes | best block | fall after it | last block | "
+              "spread across vehicles, routes 30+ | keeps its gains |")
+        print("|---|---:|---|---:|---:|---:|---:|---|")
+        for v in out:
+            la = v["lasting"]
+            if not la["blocks"]:
+                continue
+            print(f"| {v['scheme']} | {v['seed']} | {' / '.join(f'{b:.0f}' for b in la['blocks'])} % | "
+                  f"{10 * la['best_block']}–{10 * la['best_block'] + 9} | {la['fall_after_best']:+.0f} | {la['last_block']:.0f} % | "
+                  f"{la['spread']:.4f} | {'yes' if la['keeps'] else 'no'} |")
     if args.by_scheme:
         print("\n| scheme | seeds | last 5: reward/step | spread across vehicles | MPG | accel RMSE | shifts/km | headroom closed |")
         print("|---|---|---|---|---|---|---|---|")
