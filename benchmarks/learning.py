@@ -37,7 +37,7 @@ from fleet_ray.env.oem import SHIPPED, tuned_calibration
 from fleet_ray.fleet.coordinator import Coordinator
 from fleet_ray.fleet.peer import LocalPeers
 from fleet_ray.fleet.run import initial_policy
-from fleet_ray.fleet.vehicle import PROBE_METRICS, Vehicle
+from fleet_ray.fleet.vehicle import PROBE_METRICS, VALIDATION_METRICS, Vehicle
 from fleet_ray.routes.synthesis import synthesize_cycles
 from fleet_ray.routes.scenarios import SUBURBAN
 from fleet_ray.routes.cycles import load_cycle
@@ -125,7 +125,8 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
         row = {"route": r, "wall_s": round(time.perf_counter() - t0, 2), "bytes": moved,
                "vehicles": [{m: float(e[m]) for m in METRICS}
                             | {f"stoch_{m}": float(e[f"stoch_{m}"]) for m in METRICS}
-                            | {k: float(e[k]) for k in PROBE_METRICS if np.isfinite(e.get(k, np.nan))} for e in evals],
+                            | {k: float(e[k]) for k in PROBE_METRICS + VALIDATION_METRICS
+                               if np.isfinite(e.get(k, np.nan))} for e in evals],
                "learner": {k: float(np.mean(x)) for k, x in diag.items()}}
         if group_eval is not None:
             row["group"] = group_eval()

@@ -37,6 +37,9 @@ from fleet_ray.sharing.batched import agent_values
 STOCHASTIC_METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
 # Critic probe columns of a metrics row (NaN on routes without a probe; fleet.critic_probe_every).
 PROBE_METRICS = ("probe_sign_agreement", "probe_gap_mae", "probe_critic_bias", "probe_mc_self_agreement")
+# Validated rollback columns (fleet.validation_every): the greedy policy's reward/step on the vehicle's
+# validation route (NaN on routes without a validation) and whether the best policy was reloaded.
+VALIDATION_METRICS = ("validation_reward_per_step", "rolled_back")
 
 
 def vehicle_seed(seed: int, vehicle_id: int) -> int:
@@ -84,6 +87,9 @@ class Vehicle:
         self._ckpt = CheckpointDir(Path(checkpoint_dir)) if checkpoint_dir else None
         self._env: PowertrainEnv | None = None
         self._probes: list[Probe] | None = None  # the critic probe's states, chosen at the first probe
+        self._validation_route = None  # drawn at the first validation (fleet.validation_every)
+        self.best: tuple[float, dict[str, torch.Tensor]] | None = None  # (validation score, policy weights)
+        self.rollbacks = 0
         self.restored_from: int | None = self.restore()
         self._cursor = self.learner.transitions_added  # replay-buffer index up to which experience was sent
 
@@ -107,6 +113,8 @@ class Vehicle:
         if central is not None and self.scheme.takes_central_at_route_start:
             self.learner.load_policy_weights(central.weights)
             self.group = central
+        if self.validates and self.best is None:  # the policy it starts from is the first best
+            self.best = (self.validation_score(), self.learner.policy_weights())
         route = self.scenario.sample_training_route(self.id, self.rng)
         self._env = PowertrainEnv(route, self.cfg.env, randomize=True)
         self._obs, _ = self._env.reset(seed=int(self.rng.integers(2**31 - 1)))
@@ -203,6 +211,7 @@ class Vehicle:
             self.learner.load_policy_weights(central.weights)  # IMPALA acts with the central policy
             self.group = central
         c0 = time.process_time()
+        validation = self.validate()  # before the evaluation: a reloaded best policy is the one evaluated
         row = dict(evaluate(lambda o: self.learner.act(o, greedy=True)[0], self.scenario.eval_route, self.cfg.env))
         # The stochastic policy beside the greedy one (it is what drives and what the critic judges); its
         # own generator, so the evaluation leaves the training stream of random numbers untouched.
@@ -210,7 +219,7 @@ class Vehicle:
         with self.learner.acting_with(eval_rng):
             stoch = evaluate(lambda o: self.learner.act(o)[0], self.scenario.eval_route, self.cfg.env)
         row.update({f"stoch_{k}": float(stoch[k]) for k in STOCHASTIC_METRICS})
-        row.update(self.critic_probe())
+        row.update(self.critic_probe(), **validation)
         used = self.group_version
         row.update(eval_cpu_s=time.process_time() - c0, vehicle=self.id, route_idx=self.routes_done, route_name=self._route_name,
                    sim_time_s=self.sim_time_s, group_version=used,
@@ -224,6 +233,37 @@ class Vehicle:
         if self._ckpt is not None and self.routes_done % self.cfg.fleet.checkpoint_every == 0:
             self._ckpt.save(self.routes_done, self.state_dict())
         return row
+
+    @property
+    def validates(self) -> bool:
+        """Whether this vehicle validates its policy (fleet.validation_every): only where it learns the
+        policy it drives (not the IMPALA schemes, whose vehicles take the central policy)."""
+        s = self.scheme
+        return bool(self.cfg.fleet.validation_every) and s.learns_locally and not s.takes_central_at_route_start
+
+    def validation_score(self) -> float:
+        """The greedy policy's reward/step over the vehicle's validation route: one work shift drawn once,
+        with its own generator, from the routes it trains on (never the evaluation route)."""
+        if self._validation_route is None:
+            rng = np.random.default_rng(np.random.SeedSequence([vehicle_seed(self.cfg.seed, self.id), 3]))
+            self._validation_route = self.scenario.sample_training_route(self.id, rng)
+        policy = lambda o: self.learner.act(o, greedy=True)[0]  # noqa: E731
+        return float(evaluate(policy, self._validation_route, self.cfg.env)["reward_per_step"])
+
+    def validate(self) -> dict[str, float]:
+        """Every fleet.validation_every routes: score the policy; above the best it becomes the best, more
+        than fleet.rollback_tolerance below it the best is reloaded (policy, target policy, acting copy;
+        the critic, buffer and duals go on). The VALIDATION_METRICS columns of the route's row."""
+        f = self.cfg.fleet
+        if not self.validates or (self.routes_done + 1) % f.validation_every or self.best is None:
+            return {"validation_reward_per_step": float("nan"), "rolled_back": 0}
+        score, rolled = self.validation_score(), 0
+        if score > self.best[0]:
+            self.best = (score, self.learner.policy_weights())
+        elif score < self.best[0] - f.rollback_tolerance:
+            self.learner.load_policy_weights(self.best[1])
+            self.rollbacks, rolled = self.rollbacks + 1, 1
+        return {"validation_reward_per_step": score, "rolled_back": rolled}
 
     def critic_probe(self) -> dict[str, float]:
         """Every fleet.critic_probe_every routes: the critic's Q per operable gear action against
@@ -273,6 +313,8 @@ class Vehicle:
             "group": None if self.group is None else {"version": self.group.version, "weights": self.group.weights},
             "last_row": dict(self.last_row),
             "peer": None if self.peer is None else self.peer.state_dict(),
+            "best": None if self.best is None else {"score": self.best[0], "policy": self.best[1],
+                                                    "rollbacks": self.rollbacks},
             "driven": {"steps": self.driven_steps,
                        "obs_sum": None if self.driven_obs_sum is None else torch.as_tensor(self.driven_obs_sum)},
         }
@@ -297,6 +339,9 @@ class Vehicle:
         self.group = None if g is None else GroupPolicy(int(g["version"]), dict(g["weights"]))
         if self.peer is not None and state.get("peer") is not None:
             self.peer.load_state_dict(state["peer"])
+        best = state.get("best")  # absent in checkpoints of runs before fleet.validation_every
+        self.best = None if best is None else (float(best["score"]), dict(best["policy"]))
+        self.rollbacks = 0 if best is None else int(best["rollbacks"])
 
     def restore(self) -> int | None:
         """Load the newest readable checkpoint, if any; returns the routes it had done."""

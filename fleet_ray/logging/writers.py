@@ -27,6 +27,8 @@ METRIC_COLUMNS: dict[str, pa.DataType] = {
     # the critic probe (NaN on routes without one; fleet.critic_probe_every)
     "probe_sign_agreement": pa.float64(), "probe_gap_mae": pa.float64(), "probe_critic_bias": pa.float64(),
     "probe_mc_self_agreement": pa.float64(),
+    # the validated rollback (NaN / 0 on routes without a validation; fleet.validation_every)
+    "validation_reward_per_step": pa.float64(), "rolled_back": pa.int64(),
     "variant": pa.string(),  # RunConfig.variant ("" = the plain scheme)
 }
 TIMING_COLUMNS: dict[str, pa.DataType] = {
