@@ -1,0 +1,10 @@
+- preset=quick
+- scenario=s3_adaptation
+- algo=modified_impala
+- fleet.size=6
+- fleet.num_routes=30
+- seed=0
+- scenario.route_length_s=1250
+- fleet.update_interval_s=625
+- ray=serial
+- resume=true
