@@ -89,7 +89,7 @@ def main() -> None:
         for _, r in sorted(d["runs"].items()):
             if args.routes:
                 r = dict(r, routes=r["routes"][:args.routes + 1])
-            out.append(verdicts(r, ref))
+            out.append(dict(verdicts(r, ref), file=Path(f).stem))
     if not args.markdown:
         print(json.dumps({"reference": ref, "runs": out}))
         return
@@ -106,14 +106,14 @@ def main() -> None:
               f"{l5['shifts_per_km']:.2f} | {100 * v['fraction_of_headroom_closed']:.0f} % | {v['worst_vehicle_drop_from_start']:+.4f} | "
               f"{v['max_vehicle_shifts_per_km']:.2f} | {'yes' if v['no_collapse'] else 'NO'} | {'yes' if v['improvement'] else 'no'} |")
     if args.blocks:
-        print("\n| scheme | seed | headroom closed per block of 10 routes | best block | fall after it | last block | "
+        print("\n| file | scheme | seed | headroom closed per block of 10 routes | best block | fall after it | last block | "
               "spread across vehicles, routes 30+ | keeps its gains |")
-        print("|---|---:|---|---:|---:|---:|---:|---|")
+        print("|---|---|---:|---|---:|---:|---:|---:|---|")
         for v in out:
             la = v["lasting"]
             if not la["blocks"]:
                 continue
-            print(f"| {v['scheme']} | {v['seed']} | {' / '.join(f'{b:.0f}' for b in la['blocks'])} % | "
+            print(f"| {v['file']} | {v['scheme']} | {v['seed']} | {' / '.join(f'{b:.0f}' for b in la['blocks'])} % | "
                   f"{10 * la['best_block']}–{10 * la['best_block'] + 9} | {la['fall_after_best']:+.0f} | {la['last_block']:.0f} % | "
                   f"{la['spread']:.4f} | {'yes' if la['keeps'] else 'no'} |")
     if args.by_scheme:
