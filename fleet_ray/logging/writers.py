@@ -132,6 +132,9 @@ class TensorBoardLogger:
         for k in row:
             if k.startswith("probe_"):  # NaN (no probe this route) is skipped by scalar()
                 self.scalar(f"vehicle_{v}/critic_probe/{k[6:]}", row[k], r)
+        for k in ("validation_reward_per_step", "rolled_back"):  # fleet.validation_every (NaN: none this route)
+            if k in row:
+                self.scalar(f"vehicle_{v}/validation/{k}", row[k], r)
         done = self._by_route.setdefault(r, {})
         done[v] = row
         if len(done) == self.fleet_size:
