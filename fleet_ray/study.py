@@ -73,7 +73,7 @@ SCALES: dict[str, Scale] = {
                    note="preset=quick (20 batches of 512 per update, 3x128 nets), 30 routes of 1,250 s",
                    # 35-40 s per route for 5 vehicles, two runs side by side (benchmarks/learning.py, Dec 2026)
                    cpu_s_per_vehicle_route=7.5,
-                   # results/study/s3_adaptation/individual_n6_s0/summary.json: 1,703 CPU s over 180 vehicle-routes
+                   # benchmarks/results/study_pre_rollback/s3_adaptation/individual_n6_s0/summary.json: 1,703 CPU s over 180 vehicle-routes
                    measured_cpu_s={"s3": 9.5}),
     # The paper's Appendix B and its route counts; for a cluster.
     "paper": Scale("paper", {"s1": 100, "s2": 100, "s3": 60}, s2_sizes=(1, 2, 3, 5, 7, 10), s3_size=15,

@@ -15,7 +15,7 @@ from omegaconf.errors import ConfigAttributeError, ValidationError
 
 import fleet_ray.train as train
 from fleet_ray.agents.config import MPOConfig
-from fleet_ray.config import SCHEMES, RunConfig
+from fleet_ray.config import SCHEMES, FleetConfig, RunConfig
 from fleet_ray.routes.config import SCENARIOS
 from fleet_ray.sharing.config import SharingConfig
 from fleet_ray.validation import ConfigError
@@ -382,3 +382,12 @@ def test_embedded_ray_runs_without_its_metrics_unless_asked(monkeypatch):
     ray_runner._ray_init(_compose("ray=local", "ray.local_metrics=true").ray)
     assert calls[-1]["_system_config"] == {}
     assert calls[-1]["include_dashboard"] is False and calls[-1]["_node_ip_address"] == "127.0.0.1"
+
+
+def test_the_quick_and_paper_presets_validate_after_every_route_and_the_default_run_does_not():
+    """The validated rollback (docs/fleet.md) is set by the two presets that run past the learner's peak
+    (conf/preset/quick.yaml, paper.yaml); the 8-route default run and smoke keep FleetConfig's 0 (off)."""
+    assert _setters("fleet.validation_every") == ["preset/paper.yaml", "preset/quick.yaml"]
+    assert _compose("preset=quick").fleet.validation_every == _compose("preset=paper").fleet.validation_every == 1
+    assert _compose().fleet.validation_every == _compose("preset=smoke").fleet.validation_every == 0
+    assert _compose("preset=quick").fleet.rollback_tolerance == FleetConfig().rollback_tolerance

@@ -30,4 +30,7 @@ fleet:
   size: 5
   num_routes: 100
   update_interval_s: 2500.0
+  # validated rollback after every route: a vehicle keeps its best policy on its own validation route
+  # and reloads it when its policy scores more than fleet.rollback_tolerance below (docs/fleet.md)
+  validation_every: 1
 bc_steps: 60000  # clone data and warm-up rollouts, about 18 episodes (docs/learner.md, "Critic warm-up")

@@ -20,3 +20,6 @@ fleet:
   size: 5
   num_routes: 20
   update_interval_s: 625.0
+  # validated rollback after every route: a vehicle keeps its best policy on its own validation route
+  # and reloads it when its policy scores more than fleet.rollback_tolerance below (docs/fleet.md)
+  validation_every: 1
