@@ -36,7 +36,7 @@ class MPOConfig:
     # (lambda_d KL_d + lambda_c times the mean part of the torque KL, always acting; the tolerances unused).
     group_kl_form: str = "band"
     # H: every policy KL bound (xi_c, xi_d, eps_mu, eps_sigma, eps_d) scaled by 1 / (1 + n / H) after n
-    # policy steps (a two-timescale schedule; docs/learner.md, "The step schedule"). 0 = constant bounds (the paper's).
+    # policy steps (a two-timescale schedule; docs/learner.md, "Defaults and why"). 0 = constant bounds (the paper's).
     policy_step_halflife: float = 0.0
     # Trust region around the starting policy (docs/learner.md, "The anchor"): E KL(pi_0 || pi) per part.
     # 0 switches a part's bound off (the paper's plain MPO).
