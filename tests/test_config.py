@@ -391,3 +391,10 @@ def test_the_quick_and_paper_presets_validate_after_every_route_and_the_default_
     assert _compose("preset=quick").fleet.validation_every == _compose("preset=paper").fleet.validation_every == 1
     assert _compose().fleet.validation_every == _compose("preset=smoke").fleet.validation_every == 0
     assert _compose("preset=quick").fleet.rollback_tolerance == FleetConfig().rollback_tolerance
+
+
+def test_a_negative_validation_interval_or_tolerance_is_refused_naming_the_key():
+    with pytest.raises(ConfigError, match=r"fleet\.validation_every=-1.*an integer >= 0 \(0 = off\)"):
+        _compose("fleet.validation_every=-1")
+    with pytest.raises(ConfigError, match=r"fleet\.rollback_tolerance=-0\.1"):
+        _compose("fleet.rollback_tolerance=-0.1")

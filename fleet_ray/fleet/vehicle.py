@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from fleet_ray.agents import MPOLearner
 from fleet_ray.agents.bc import StartingPoint
 from fleet_ray.agents.networks import resolve_hidden_dtype
 from fleet_ray.agents.probe import Probe, probe_critic, probe_states
@@ -28,9 +27,9 @@ from fleet_ray.agents.replay import rng_state_in, rng_state_out
 from fleet_ray.config import RunConfig
 from fleet_ray.core import AgentContribution, Exchange, GroupPolicy, PeerExchange, SegmentOutput, VehicleLearner
 from fleet_ray.env import PowertrainEnv, evaluate
+from fleet_ray.fleet.builder import VehicleParts, build_vehicle_parts, vehicle_seed
 from fleet_ray.fleet.checkpoint import CheckpointDir
 from fleet_ray.fleet.peer import PeerGroup
-from fleet_ray.routes import build_scenario
 from fleet_ray.schemes import scheme
 from fleet_ray.sharing.batched import agent_values
 
@@ -42,10 +41,6 @@ PROBE_METRICS = ("probe_sign_agreement", "probe_gap_mae", "probe_critic_bias", "
 VALIDATION_METRICS = ("validation_reward_per_step", "rolled_back")
 
 
-def vehicle_seed(seed: int, vehicle_id: int) -> int:
-    return int(np.random.SeedSequence([seed, vehicle_id]).generate_state(1)[0])
-
-
 def contribution_seed(seed: int, vehicle_id: int, update: int) -> int:
     """The seed of the M value actions of vehicle `vehicle_id`'s contribution after its `update`-th
     update (AgentContribution.sample_seed): its own stream, so computing values on the vehicle
@@ -54,28 +49,22 @@ def contribution_seed(seed: int, vehicle_id: int, update: int) -> int:
 
 
 class Vehicle:
-    def __init__(self, vehicle_id: int, cfg: RunConfig, start: StartingPoint | dict[str, torch.Tensor],
-                 checkpoint_dir: str | Path | None = None):
+    def __init__(self, vehicle_id: int, cfg: RunConfig, start: StartingPoint | dict[str, torch.Tensor] | None,
+                 checkpoint_dir: str | Path | None = None, *, parts: VehicleParts | None = None):
         """`start`: the common StartingPoint (policy, warmed-up critic, the clone's experience), or
-        policy weights alone (a fresh critic and an empty buffer)."""
+        policy weights alone (a fresh critic and an empty buffer); `build_vehicle_parts` makes the
+        vehicle's parts from it. `parts`: parts built elsewhere instead (then `start` is not read)."""
+        if parts is None:
+            if start is None:
+                raise ValueError(f"vehicle {vehicle_id}: give a start or its parts (both None)")
+            parts = build_vehicle_parts(vehicle_id, cfg, start)
         self.id = vehicle_id
         self.cfg = cfg
         self.scheme = scheme(cfg.algo)
-        self.scenario = build_scenario(cfg.scenario, cfg.fleet.size)
-        probe = PowertrainEnv(self.scenario.eval_route, cfg.env, randomize=False)
-        self.learner: VehicleLearner = MPOLearner(probe.observation_space, probe.action_space, cfg.agent,
-                                                  seed=vehicle_seed(cfg.seed, vehicle_id))
-        if isinstance(start, StartingPoint):
-            start.begin(self.learner)  # the anchor trust region is measured from the common start
-        else:
-            self.learner.load_policy_weights(start)
-            self.learner.set_anchor(start)
-        # algo=peer: the vehicle's own group learner, from the common start's policy (its version 0)
-        self.peer: PeerGroup | None = None
-        if self.scheme.distils_from_peers:
-            self.peer = PeerGroup(vehicle_id, cfg, getattr(start, "policy", start), probe.observation_space,
-                                  probe.action_space)
-        self.rng = np.random.default_rng(vehicle_seed(cfg.seed, vehicle_id))
+        self.scenario = parts.scenario
+        self.learner: VehicleLearner = parts.learner
+        self.peer: PeerGroup | None = parts.peer
+        self.rng = parts.rng
         self.routes_done = 0
         self.sim_time_s = 0.0
         self.group: GroupPolicy | None = None
