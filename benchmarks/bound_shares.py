@@ -6,7 +6,7 @@ each gap: (learned - shipped) / (ceiling - shipped), for the tuned table, the bo
 table's speed trace (gears only) and the bound on the driver's desired trace (gears and tracking).
 
     python benchmarks/bound_shares.py --bound benchmarks/results/gear_bound/bound.json \\
-        benchmarks/results/round10/learning_s2_shared_s*_ad10.json
+        benchmarks/results/gear_anchor/learning_s2_shared_s*_ad10.json
 """
 from __future__ import annotations
 

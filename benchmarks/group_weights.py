@@ -8,7 +8,7 @@ advantage weights' effective sample size as a fraction of the pooled states (Kis
 policy's greedy reward/step on the hold-out route, and the vehicles' KL to the group policy in
 their last segment (what the group term of Eq. (agent) pulls on). docs/sharing.md, "Advantage weights".
 
-    python benchmarks/group_weights.py --seed 1 --routes 2 --out benchmarks/results/round8/group_weights_s1.json
+    python benchmarks/group_weights.py --seed 1 --routes 2 --out benchmarks/results/group_value/group_weights_s1.json
 """
 from __future__ import annotations
 

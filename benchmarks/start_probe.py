@@ -14,7 +14,7 @@ starting critic's Q of an upshift with that of staying in gear, at the clone's m
 Reported per seed: the mean gap Q(up) - Q(stay) and the share of states where it is positive, the
 clone's log p(up) - log p(stay), and the warm-up's own figures (losses, ensemble spread).
 
-    python benchmarks/start_probe.py --out benchmarks/results/round9/start_probe_default.json
+    python benchmarks/start_probe.py --out benchmarks/results/ensemble_start/start_probe_default.json
     python benchmarks/start_probe.py --override bc_steps=60000 agent.bc_critic_ensemble=3 --out ...
 
 A starting point not in the cache is made first (minutes per seed at the quick preset).

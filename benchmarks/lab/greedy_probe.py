@@ -2,7 +2,7 @@
 
 Throwaway probe of round 8 (docs/labbook/2026-12-16-round8-group-value.md). Usage, from anywhere:
 python benchmarks/lab/greedy_probe.py SEED ROUTES [hydra overrides]; writes
-benchmarks/results/round8/greedy_probe_s<SEED>.json."""
+benchmarks/results/group_value/greedy_probe_s<SEED>.json."""
 import sys, json
 BENCHMARKS = __import__('pathlib').Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(BENCHMARKS))
@@ -49,4 +49,4 @@ for r in range(routes):
             row[mode] = {m: float(np.mean([e[m] for e in es])) for m in L.METRICS}
         out.append(row)
         print(r, ' | '.join('%s %.4f %.2f %.3f %.2f' % (m, row[m]['reward_per_step'], row[m]['mpg'], row[m]['accel_rmse'], row[m]['shifts_per_km']) for m in ("greedy", "stoch", "gear_sampled")), flush=True)
-json.dump(out, open(BENCHMARKS / 'results' / 'round8' / f'greedy_probe_s{seed}.json', 'w'))
+json.dump(out, open(BENCHMARKS / 'results' / 'group_value' / f'greedy_probe_s{seed}.json', 'w'))
