@@ -19,6 +19,7 @@ import dataclasses
 import json
 import platform
 import statistics
+import sys
 import time
 
 import gymnasium as gym
@@ -96,6 +97,11 @@ def fill(central: CentralLearner, n: int, episode_len: int = 200, seed: int = 0)
                     "logp": np.full(n, -1.5, np.float32)})
 
 
+def progress(t0: float, what: str) -> None:
+    """One line on stderr per phase (stdout holds only the JSON): a long run shows where it is."""
+    print(f"group_update [{time.perf_counter() - t0:7.1f} s] {what}", file=sys.stderr, flush=True)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--agents", type=int, nargs="+", default=[1, 2, 5, 10, 15, 20])
@@ -124,6 +130,9 @@ def main() -> None:
                    "GFLOP/s printed before and after (0: skip; a bf16 product is emulated, and slow, on CPUs without it)")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
+    t_start = time.perf_counter()
+    progress(t_start, f"agents {a.agents}, {a.states} states each, {a.iterations} regression steps, "
+                      f"hidden {a.hidden}, M={a.samples}, protocols {a.contributions}")
     peak = (lambda: matmul_peak_gflops(n=a.peak_n, device=a.device)) if a.peak_n else (lambda: None)
     peak_before = peak()
     pools = {n: contributions(n, a.states, a.hidden) for n in a.agents}
@@ -134,12 +143,14 @@ def main() -> None:
         for n in a.agents:
             by_mode["values"][n], secs = as_values(pools[n], a)
             value_pass += secs
+        progress(t_start, f"values computed for {sum(a.agents)} agents (median {statistics.median(value_pass):.3f} s each)")
     group_update(by_mode[a.contributions[0]][a.agents[0]], a, a.minibatch)  # warm-up (allocator, kernels)
     runs = {m: {n: [] for n in a.agents} for m in a.contributions}
     for _ in range(a.repeats):  # round-robin so drifting machine load hits every N and protocol alike
         for n in a.agents:
             for m in a.contributions:
                 runs[m][n].append(group_update(by_mode[m][n], a, a.minibatch))
+                progress(t_start, f"repeat {_ + 1}/{a.repeats}: N={n} {m}: {runs[m][n][-1]['t_total_s']:.3f} s")
     n_lo, n_hi = min(a.agents), max(a.agents)
     modes = {}
     for m in a.contributions:
@@ -190,6 +201,8 @@ def main() -> None:
         central = CentralLearner(OBS, ACT, mcfg, seed=0)
         fill(central, max(20 * a.impala_batch_size, 4 * a.impala_batch_size))
         central.learner.update(num_batches=1)  # warm-up
+        progress(t_start, f"IMPALA central update: {a.impala_batches} batches of {a.impala_batch_size}, "
+                          f"{a.impala_repeats} repeats")
         times = []
         for _ in range(a.impala_repeats):
             t0 = time.perf_counter()
