@@ -25,6 +25,9 @@ __all__ = [
     "SharingConfig", "FleetConfig", "RayConfig", "RunConfig", "schema_paths", "unknown_key", "check_known_keys",
 ]
 
+# What a validated rollback reloads (FleetConfig.rollback_restores).
+ROLLBACK_RESTORES = ("policy", "learner")
+
 
 @dataclass
 class FleetConfig:
@@ -51,15 +54,20 @@ class FleetConfig:
     # Validated rollback (docs/fleet.md, "Validated rollback"): every `validation_every` routes (0 = off)
     # a vehicle that learns its own policy drives it greedily over its own validation route (a work shift
     # drawn once from the routes it trains on); a score above its best so far makes that policy its best,
-    # one more than `rollback_tolerance` reward/step below the best reloads the best policy.
+    # one more than `rollback_tolerance` reward/step below the best reloads the best. What is reloaded
+    # (`rollback_restores`): "policy" (the policy, its target and acting copy) or "learner" (also the
+    # critics, the duals and the optimisers, as they were when that policy was the best).
     validation_every: int = 0
     rollback_tolerance: float = 0.001
+    rollback_restores: str = "policy"
 
     def __post_init__(self) -> None:
         require(self.size >= 1, "fleet.size", self.size, "an integer >= 1")
         require(self.validation_every >= 0, "fleet.validation_every", self.validation_every, "an integer >= 0 (0 = off)")
         require(self.rollback_tolerance >= 0, "fleet.rollback_tolerance", self.rollback_tolerance,
                 "a reward/step margin >= 0")
+        require(self.rollback_restores in ROLLBACK_RESTORES, "fleet.rollback_restores", self.rollback_restores,
+                f"one of {', '.join(ROLLBACK_RESTORES)}")
         require(self.num_routes >= 1, "fleet.num_routes", self.num_routes, "an integer >= 1")
         require_positive("fleet.update_interval_s", self.update_interval_s)
         require(self.checkpoint_every >= 1, "fleet.checkpoint_every", self.checkpoint_every, "an integer >= 1")

@@ -18,12 +18,13 @@ def drive(v) -> dict:
     return v.finish_route()
 
 
-def vehicle(bc_cache, algo="individual", tolerance=0.01):
+def vehicle(bc_cache, algo="individual", tolerance=0.01, restores="policy"):
     from fleet_ray.fleet.run import initial_policy
     from fleet_ray.fleet.vehicle import Vehicle
 
     cfg = tiny_config(algo, bc_cache, short_eval=True, num_routes=3)
-    cfg = dataclasses.replace(cfg, fleet=dataclasses.replace(cfg.fleet, validation_every=1, rollback_tolerance=tolerance))
+    cfg = dataclasses.replace(cfg, fleet=dataclasses.replace(cfg.fleet, validation_every=1, rollback_tolerance=tolerance,
+                                                             rollback_restores=restores))
     return Vehicle(0, cfg, initial_policy(cfg), None)
 
 
@@ -68,3 +69,45 @@ def test_off_by_default_and_never_for_vehicles_that_take_the_central_policy(bc_c
     assert not vehicle(bc_cache, "modified_impala").validates and vehicle(bc_cache, "shared").validates
     with pytest.raises(ConfigError, match="fleet.rollback_tolerance"):
         FleetConfig(rollback_tolerance=-0.1)
+
+
+def test_a_rollback_that_restores_the_learner_puts_back_its_critics_duals_and_optimisers(bc_cache, monkeypatch):
+    """fleet.rollback_restores=learner: after a route that validates worse, the critic, target critic,
+    duals and optimiser state are those of the best route too, not only the policy; the counters and
+    the buffer go on. With the default (policy) the critic keeps what the undone route taught it."""
+    def learner_parts(v):
+        s = v.learner.learning_state()
+        return {k: s[k] for k in ("policy", "critic", "target_critic", "duals")}, s["critic_opt"]["state"]
+
+    def same(a, b):
+        return all(torch.equal(a[part][k], b[part][k]) for part in a for k in a[part])
+
+    runs = {}
+    for restores in ("learner", "policy"):
+        v = vehicle(bc_cache, restores=restores)
+        scores = iter([-0.30, -0.25, -0.40])  # the start, after route 0 (the best), after route 1 (undone)
+        monkeypatch.setattr(v, "validation_score", lambda: next(scores))
+        drive(v)
+        after_best, opt_best = learner_parts(v)
+        steps, added = v.learner.counters["policy_steps"], v.learner.transitions_added
+        row = drive(v)
+        assert row["rolled_back"] == 1
+        after_undone, opt_undone = learner_parts(v)
+        assert v.learner.counters["policy_steps"] > steps and v.learner.transitions_added > added
+        runs[restores] = (same(after_best, after_undone),
+                          all(torch.equal(opt_best[i]["exp_avg"], opt_undone[i]["exp_avg"]) for i in opt_best))
+        if restores == "learner":  # the best travels in the checkpoint whole
+            w = vehicle(bc_cache, restores=restores)
+            w.load_state_dict(v.state_dict())
+            assert set(w.best[1]) == set(v.learner.LEARNING_STATE)
+    assert runs["learner"] == (True, True)
+    assert runs["policy"] == (False, False)  # only the policy went back: the critic and duals did not
+
+
+def test_rollback_restores_is_checked():
+    from fleet_ray.config import FleetConfig
+    from fleet_ray.validation import ConfigError
+
+    assert FleetConfig().rollback_restores == "policy"
+    with pytest.raises(ConfigError, match=r"fleet\.rollback_restores='critic'.*one of policy, learner"):
+        FleetConfig(rollback_restores="critic")

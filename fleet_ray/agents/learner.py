@@ -468,6 +468,23 @@ class MPOLearner:
             "counters": dict(self.counters), "gen": self.gen.get_state(),
             "act_rng": rng_state_out(self.act_rng)})
 
+    # Where the learning has got to: the networks, their targets, the duals and the optimisers (not the
+    # counters, generators, anchor or buffer), for a rollback that undoes learning (fleet.rollback_restores).
+    LEARNING_STATE = ("policy", "target_policy", "critic", "target_critic", "duals", "critic_opt", "policy_opt",
+                      "dual_opt")
+
+    def learning_state(self) -> dict[str, Any]:
+        """A copy of the LEARNING_STATE parts."""
+        return cpu_copy({name: getattr(self, name).state_dict() for name in self.LEARNING_STATE})
+
+    def load_learning_state(self, state: Mapping[str, Any]) -> None:
+        """Put the LEARNING_STATE parts back (the acting copy follows the policy); the counters, generators,
+        anchor and buffer go on."""
+        for name in self.LEARNING_STATE:
+            getattr(self, name).load_state_dict(state[name])
+        if self.actor is not self.policy:
+            self.actor.load_state_dict(self.policy.state_dict())
+
     def buffer_state(self) -> dict[str, Any]:
         """The replay buffer's contents and generator (kept apart from state_dict: a checkpoint may omit it)."""
         return self.buffer.state_dict()
@@ -476,12 +493,7 @@ class MPOLearner:
         self.buffer.load_state_dict(state)
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        for name in ("policy", "target_policy", "critic", "target_critic", "duals"):
-            getattr(self, name).load_state_dict(state[name])
-        for name in ("critic_opt", "policy_opt", "dual_opt"):
-            getattr(self, name).load_state_dict(state[name])
-        if self.actor is not self.policy:
-            self.actor.load_state_dict(self.policy.state_dict())
+        self.load_learning_state(state)
         self.set_anchor(state.get("anchor"))
         self.counters = {k: int(v) for k, v in state["counters"].items()}
         self.gen.set_state(state["gen"])

@@ -77,7 +77,7 @@ class Vehicle:
         self._env: PowertrainEnv | None = None
         self._probes: list[Probe] | None = None  # the critic probe's states, chosen at the first probe
         self._validation_route = None  # drawn at the first validation (fleet.validation_every)
-        self.best: tuple[float, dict[str, torch.Tensor]] | None = None  # (validation score, policy weights)
+        self.best: tuple[float, dict[str, Any]] | None = None  # (validation score, what a rollback reloads)
         self.rollbacks = 0
         self.restored_from: int | None = self.restore()
         self._cursor = self.learner.transitions_added  # replay-buffer index up to which experience was sent
@@ -103,7 +103,7 @@ class Vehicle:
             self.learner.load_policy_weights(central.weights)
             self.group = central
         if self.validates and self.best is None:  # the policy it starts from is the first best
-            self.best = (self.validation_score(), self.learner.policy_weights())
+            self.best = (self.validation_score(), self._restorable())
         route = self.scenario.sample_training_route(self.id, self.rng)
         self._env = PowertrainEnv(route, self.cfg.env, randomize=True)
         self._obs, _ = self._env.reset(seed=int(self.rng.integers(2**31 - 1)))
@@ -241,18 +241,29 @@ class Vehicle:
 
     def validate(self) -> dict[str, float]:
         """Every fleet.validation_every routes: score the policy; above the best it becomes the best, more
-        than fleet.rollback_tolerance below it the best is reloaded (policy, target policy, acting copy;
-        the critic, buffer and duals go on). The VALIDATION_METRICS columns of the route's row."""
+        than fleet.rollback_tolerance below it the best is reloaded (fleet.rollback_restores: the policy,
+        target policy and acting copy, or also the critics, duals and optimisers; the buffer goes on). The
+        VALIDATION_METRICS columns of the route's row."""
         f = self.cfg.fleet
         if not self.validates or (self.routes_done + 1) % f.validation_every or self.best is None:
             return {"validation_reward_per_step": float("nan"), "rolled_back": 0}
         score, rolled = self.validation_score(), 0
         if score > self.best[0]:
-            self.best = (score, self.learner.policy_weights())
+            self.best = (score, self._restorable())
         elif score < self.best[0] - f.rollback_tolerance:
-            self.learner.load_policy_weights(self.best[1])
+            if f.rollback_restores == "learner":
+                self.learner.load_learning_state(self.best[1])
+            else:
+                self.learner.load_policy_weights(self.best[1])
             self.rollbacks, rolled = self.rollbacks + 1, 1
         return {"validation_reward_per_step": score, "rolled_back": rolled}
+
+    def _restorable(self) -> dict[str, Any]:
+        """What a rollback reloads (fleet.rollback_restores): the policy's weights, or the learner's
+        networks, targets, duals and optimisers."""
+        if self.cfg.fleet.rollback_restores == "learner":
+            return self.learner.learning_state()
+        return self.learner.policy_weights()
 
     def critic_probe(self) -> dict[str, float]:
         """Every fleet.critic_probe_every routes: the critic's Q per operable gear action against
@@ -302,7 +313,7 @@ class Vehicle:
             "group": None if self.group is None else {"version": self.group.version, "weights": self.group.weights},
             "last_row": dict(self.last_row),
             "peer": None if self.peer is None else self.peer.state_dict(),
-            "best": None if self.best is None else {"score": self.best[0], "policy": self.best[1],
+            "best": None if self.best is None else {"score": self.best[0], "reload": self.best[1],
                                                     "rollbacks": self.rollbacks},
             "driven": {"steps": self.driven_steps,
                        "obs_sum": None if self.driven_obs_sum is None else torch.as_tensor(self.driven_obs_sum)},
@@ -329,7 +340,8 @@ class Vehicle:
         if self.peer is not None and state.get("peer") is not None:
             self.peer.load_state_dict(state["peer"])
         best = state.get("best")  # absent in checkpoints of runs before fleet.validation_every
-        self.best = None if best is None else (float(best["score"]), dict(best["policy"]))
+        # what a rollback reloads ("policy": policy weights, in checkpoints before fleet.rollback_restores)
+        self.best = None if best is None else (float(best["score"]), dict(best.get("reload", best.get("policy"))))
         self.rollbacks = 0 if best is None else int(best["rollbacks"])
 
     def restore(self) -> int | None:
