@@ -103,7 +103,7 @@ def test_cpu_spent_splits_the_machine_between_process_groups():
     assert cpu_spent(None, end, {}) == ({}, {})
     a = cpu_snapshot()
     if a is None:
-        pytest.skip("no /proc")
+        pytest.skip("psutil cannot read the CPU times here")
     t0 = time.process_time()
     while time.process_time() - t0 < 0.3:
         pass

@@ -279,24 +279,24 @@ class CoordinatorWorker:
 
 
 def cpu_snapshot() -> dict[str, Any] | None:
-    """The machine's busy and idle CPU seconds so far and every process's (name, CPU seconds), from
-    Linux /proc (None elsewhere): two of them tell where a local fleet's CPU went (cpu_spent)."""
+    """The machine's busy and idle CPU seconds so far and every process's (name, CPU seconds), through
+    psutil (Ray's own copy, on the path once ray is imported; None where it cannot read them): two of
+    them tell where a local fleet's CPU went (cpu_spent). Busy is user, nice, system, irq, softirq and
+    steal time; idle is idle and I/O wait."""
+    import psutil
+
     try:
-        fields = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
-    except OSError:
+        t = psutil.cpu_times()
+    except (OSError, NotImplementedError):
         return None
-    tick = os.sysconf("SC_CLK_TCK")
+    busy = sum(getattr(t, f, 0.0) for f in ("user", "nice", "system", "irq", "softirq", "steal"))
     procs = {}
-    for proc in Path("/proc").glob("[0-9]*"):
-        try:
-            stat = proc.joinpath("stat").read_text()
-        except OSError:  # gone meanwhile
+    for proc in psutil.process_iter(["name", "cpu_times"]):
+        times = proc.info["cpu_times"]
+        if times is None:  # gone meanwhile, or not ours to read
             continue
-        name, rest = stat.split("(", 1)[1].rsplit(")", 1)
-        after_name = rest.split()  # fields from the state on: utime and stime are the 12th and 13th
-        procs[int(proc.name)] = (name, (int(after_name[11]) + int(after_name[12])) / tick)
-    return {"machine_busy": (sum(fields[:8]) - fields[3] - fields[4]) / tick,
-            "idle": (fields[3] + fields[4]) / tick, "procs": procs}
+        procs[proc.pid] = (proc.info["name"] or "", times.user + times.system)
+    return {"machine_busy": busy, "idle": t.idle + getattr(t, "iowait", 0.0), "procs": procs}
 
 
 def cpu_spent(start: dict[str, Any] | None, end: dict[str, Any] | None, groups: dict[str, list[int]],
@@ -555,7 +555,7 @@ def run_ray(cfg: RunConfig, run_dir: Path, start: Any, spaces: tuple, routes_don
     recovery = Recovery(rc.max_restarts)
     try:
         actors = _start_actors(cfg, run_dir, start, spaces, routes_done, recovery, progress, made)
-        pids = _process_groups(actors) if rc.mode == "local" else None  # /proc is this machine's
+        pids = _process_groups(actors) if rc.mode == "local" else None  # only this machine's processes are seen
         cpu_start = cpu_snapshot() if pids is not None else None
         progress.training()
         t_loop = time.perf_counter()
