@@ -96,6 +96,8 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
         t0 = time.perf_counter()
         for v in vehicles:
             v.start_route(latest())
+            if r == 0 and v.best is not None:  # the start's validation score: the first best (fleet.validation_every)
+                rows[0]["vehicles"][v.id]["validation_reward_per_step"] = v.best[0]
         running = list(vehicles)
         diag: dict[str, list[float]] = {}
         moved = 0  # bytes, as RunOutputs.bytes_moved counts them
