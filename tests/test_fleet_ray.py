@@ -36,7 +36,7 @@ def test_ray_runner_each_scheme(algo, tmp_path, bc_cache, ray_runtime):
     m = pd.read_parquet(tmp_path / "metrics.parquet")
     assert sorted(zip(m.vehicle, m.route_idx)) == [(0, 0), (0, 1), (1, 0), (1, 1)]
     assert summary["rows"] == 4 and summary["actor_restarts"] == 0
-    spent = summary["loop_cpu_s"]  # where the loop's CPU went, from /proc
+    spent = summary["loop_cpu_s"]  # where the loop's CPU went (every process's CPU times, through psutil)
     assert set(spent) == {"vehicle_processes", "coordinator_process", "driver", "idle", "other_processes"}
     assert spent["vehicle_processes"] > 0 and spent["idle"] >= 0 and spent["driver"] >= 0
     assert (spent["coordinator_process"] > 0) == scheme(algo).has_coordinator
