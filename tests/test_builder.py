@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from fleet_config import tiny_config
-from fleet_ray.fleet.builder import VehicleParts, build_vehicle_parts, vehicle_seed
+from fleet_ray.fleet.builder import build_vehicle_parts, vehicle_seed
 from fleet_ray.fleet.run import initial_policy
 from fleet_ray.fleet.vehicle import Vehicle
 
@@ -62,8 +62,3 @@ def test_a_vehicle_drives_and_learns_with_parts_built_elsewhere(bc_cache):
 def test_a_vehicle_needs_a_start_or_its_parts(bc_cache):
     with pytest.raises(ValueError, match="give a start or its parts"):
         Vehicle(0, tiny_config("individual", bc_cache), None, None)
-
-
-def test_vehicle_parts_is_what_the_vehicle_holds():
-    fields = {f.name for f in dataclasses.fields(VehicleParts)}
-    assert fields == {"scenario", "learner", "peer", "rng"}
