@@ -14,6 +14,12 @@ for the final, once-only measurement (docs/learner.md, "Learning benchmark").
     python benchmarks/learning.py --schemes shared peer --out benchmarks/results/peer/compare.json  # peer vs shared
 
 Each finished (scheme, seed) is written to --out at once, and a re-run skips those already there.
+A (scheme, seed) that is running keeps its fleet's state (every vehicle's learner, replay buffer and
+generators, the coordinator, the rows so far) in `<out>.<scheme>_s<seed>.state.pt` after every route:
+the same command, re-run after the process was stopped, goes on from the last finished route with the
+rows an uninterrupted run writes. A state saved with another config (any key that changes results, or
+another evaluation route) is refused, naming the keys. The file is removed once the run is in --out,
+unless --keep-state: then a later run with more --routes goes on from it.
 Every route row also holds the bytes the fleet moved on it (`bytes`: contributions, experience and
 published policies sent, and what algo=peer's vehicles fetched from each other; the accounting of
 RunOutputs.bytes_moved) and its wall time; the printed JSON ends with `schemes`: per scheme over
@@ -34,9 +40,11 @@ from hydra import compose, initialize_config_dir
 from fleet_ray.atomic import write_text_atomic
 from fleet_ray.env import OEMController, evaluate
 from fleet_ray.env.oem import SHIPPED, tuned_calibration
+from fleet_ray.fleet.checkpoint import CheckpointError, load, save_atomic
 from fleet_ray.fleet.coordinator import Coordinator
 from fleet_ray.fleet.peer import LocalPeers
 from fleet_ray.fleet.run import initial_policy
+from fleet_ray.fleet.run_folder import config_changes, config_tree, flat_config
 from fleet_ray.fleet.vehicle import PROBE_METRICS, VALIDATION_METRICS, Vehicle
 from fleet_ray.routes.synthesis import synthesize_cycles
 from fleet_ray.routes.scenarios import SUBURBAN
@@ -69,11 +77,48 @@ def group_evaluator(coordinator, env, cfg, eval_route):
     return group_eval
 
 
-def run_fleet(cfg, eval_route, log) -> list[dict]:
-    """One serial fleet run; per route the fleet mean/min/max and every vehicle's figures."""
+def state_path(out_path: Path, key: str) -> Path:
+    """Where a running (scheme, seed) keeps its fleet's state between routes: beside --out."""
+    return out_path.with_name(f"{out_path.name}.{key.replace('/seed', '_s')}.state.pt")
+
+
+def save_state(path: Path, cfg, eval_route, rows: list[dict], wall_s: float, vehicles, coordinator) -> None:
+    """The fleet after its last finished route, in one file written atomically."""
+    save_atomic({"config": json.dumps(config_tree(cfg)), "eval_route": eval_route.name, "rows": json.dumps(rows),
+                 "wall_s": wall_s, "vehicles": [v.state_dict() for v in vehicles],
+                 "coordinator": None if coordinator is None else coordinator.state_dict()}, path)
+
+
+def load_state(path: Path, cfg, eval_route, vehicles, coordinator) -> tuple[list[dict], float]:
+    """Put the fleet where save_state left it; (rows so far, wall seconds so far). SystemExit (exit 2)
+    naming the path and the keys where the state is unreadable or was saved with another config."""
+    try:
+        state = load(path)
+    except CheckpointError as err:
+        raise SystemExit(f"error: {err}; remove it to start this run again from route 0") from None
+    refused, _ = config_changes(flat_config(json.loads(state["config"])), cfg)
+    if state["eval_route"] != eval_route.name:
+        refused.append(("evaluation route", state["eval_route"], eval_route.name))
+    if refused:
+        shown = ", ".join(f"{k}: {json.dumps(a)} -> {json.dumps(b)}" for k, a, b in refused)
+        raise SystemExit(f"error: {path} was saved by a run with another config ({shown}); run with its "
+                         "settings, or remove the file to start this run again from route 0")
+    rows = json.loads(state["rows"])
+    if len(rows) - 1 > cfg.fleet.num_routes:
+        raise SystemExit(f"error: --routes {cfg.fleet.num_routes}: expected at least the {len(rows) - 1} routes "
+                         f"{path} holds")
+    for v, s in zip(vehicles, state["vehicles"], strict=True):
+        v.load_state_dict(s)
+    if coordinator is not None:
+        coordinator.load_state_dict(state["coordinator"])
+    return rows, float(state["wall_s"])
+
+
+def run_fleet(cfg, eval_route, log, state: Path | None = None) -> tuple[list[dict], float]:
+    """One serial fleet run; per route the fleet mean/min/max and every vehicle's figures, and the run's
+    wall seconds. `state`: a file the fleet is saved to after every route and resumed from if present."""
     torch.set_num_threads(cfg.agent.torch_threads)
     start = initial_policy(cfg)
-    init = start.policy
     vehicles = [Vehicle(i, cfg, start, None) for i in range(cfg.fleet.size)]
     for v in vehicles:
         v.scenario.eval_route = eval_route
@@ -86,13 +131,22 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
     peers = LocalPeers() if scheme_of(cfg.algo).distils_from_peers else None  # algo=peer: in process
     # The published group (or central) policy, greedy on the same route: is it better than its laggards?
     group_eval = group_evaluator(coordinator, env, cfg, eval_route) if coordinator else None
-    # The start: every vehicle's greedy policy before it has learned anything (the no-collapse reference).
-    start_evals = [evaluate(lambda o, v=v: v.learner.act(o, greedy=True)[0], eval_route, cfg.env) for v in vehicles]
-    rows = [{"route": -1, "wall_s": 0.0, "vehicles": [{m: float(e[m]) for m in METRICS} for e in start_evals],
-             "learner": {}, **{m: {"mean": float(np.mean([e[m] for e in start_evals])),
-                                   "min": float(np.min([e[m] for e in start_evals])),
-                                   "max": float(np.max([e[m] for e in start_evals]))} for m in METRICS}}]
-    for r in range(cfg.fleet.num_routes):
+    if state is not None and state.exists():
+        rows, wall_before = load_state(state, cfg, eval_route, vehicles, coordinator)
+        for v in vehicles if peers is not None else ():  # what the vehicles held on offer (as serial.py does)
+            v.offer_latest(peers)
+        log(f"  resumed from {state} after route {len(rows) - 2}")
+    else:
+        # The start: every vehicle's greedy policy before it has learned anything (the no-collapse reference).
+        start_evals = [evaluate(lambda o, v=v: v.learner.act(o, greedy=True)[0], eval_route, cfg.env)
+                       for v in vehicles]
+        rows = [{"route": -1, "wall_s": 0.0, "vehicles": [{m: float(e[m]) for m in METRICS} for e in start_evals],
+                 "learner": {}, **{m: {"mean": float(np.mean([e[m] for e in start_evals])),
+                                       "min": float(np.min([e[m] for e in start_evals])),
+                                       "max": float(np.max([e[m] for e in start_evals]))} for m in METRICS}}]
+        wall_before = 0.0
+    t_run = time.perf_counter()
+    for r in range(len(rows) - 1, cfg.fleet.num_routes):
         t0 = time.perf_counter()
         for v in vehicles:
             v.start_route(latest())
@@ -144,7 +198,9 @@ def run_fleet(cfg, eval_route, log) -> list[dict]:
             + (f"group {row['group']['reward_per_step']:.4f}  " if "group" in row else "")
             + f"stochastic {np.mean([e['stoch_reward_per_step'] for e in evals]):.4f}  {row['bytes'] / 1e6:.2f} MB  "
             f"{row['wall_s']}s")
-    return rows
+        if state is not None:
+            save_state(state, cfg, eval_route, rows, wall_before + time.perf_counter() - t_run, vehicles, coordinator)
+    return rows, round(wall_before + time.perf_counter() - t_run, 1)
 
 
 def main() -> None:
@@ -158,6 +214,8 @@ def main() -> None:
     ap.add_argument("--eval", choices=["scenario", "holdout"], default="scenario")
     ap.add_argument("--override", nargs="*", default=[], help="extra Hydra overrides, e.g. agent.xi_discrete=0.01")
     ap.add_argument("--out", default="")
+    ap.add_argument("--keep-state", action="store_true",
+                    help="keep each run's state file once it is in --out (a later run with more --routes goes on from it)")
     args = ap.parse_args()
     log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     out_path = Path(args.out) if args.out else None
@@ -191,11 +249,13 @@ def main() -> None:
                     f"preset={args.preset}", f"scenario={args.scenario}", "ray=serial", f"algo={scheme}",
                     f"seed={seed}", f"fleet.size={args.vehicles}", f"fleet.num_routes={args.routes}", *args.override]))
             log(f"{key}: {args.vehicles} vehicles x {args.routes} routes")
-            t0 = time.perf_counter()
-            rows = run_fleet(cfg, eval_route, log)
-            runs[key] = {"scheme": scheme, "seed": seed, "wall_s": round(time.perf_counter() - t0, 1), "routes": rows}
+            state = state_path(out_path, key) if out_path else None
+            rows, wall_s = run_fleet(cfg, eval_route, log, state)
+            runs[key] = {"scheme": scheme, "seed": seed, "wall_s": wall_s, "routes": rows}
             if out_path:
                 write_text_atomic(out_path, json.dumps(result))
+                if not args.keep_state:
+                    state.unlink(missing_ok=True)
     print(json.dumps({k: v for k, v in result.items() if k != "runs"} | {
         "summary": {k: {m: r["routes"][-1][m] for m in METRICS} | run_cost(r) for k, r in runs.items()},
         "schemes": compare_schemes(runs)}))

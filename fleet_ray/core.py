@@ -168,6 +168,33 @@ class AgentContribution:
         return (state_dict_nbytes(self.policy or {}) + state_dict_nbytes(self.critic or {})
                 + (self.values.nbytes if self.values is not None else 0) + int(np.asarray(self.states).nbytes))
 
+    def to_state(self) -> dict[str, Any]:
+        """As tensors, numbers and dicts (loadable with torch.load(weights_only=True)): what a checkpoint
+        holds of a contribution (the coordinator's latest per vehicle, algo=peer's held ones)."""
+        return {"vehicle_id": int(self.vehicle_id), "policy": None if self.policy is None else dict(self.policy),
+                "critic": None if self.critic is None else dict(self.critic), "states": _tensor(self.states),
+                "group_version_used": int(self.group_version_used), "meta": {k: float(v) for k, v in self.meta.items()},
+                "driven_state_mean": _tensor(self.driven_state_mean), "networks_version": int(self.networks_version),
+                "sample_seed": None if self.sample_seed is None else int(self.sample_seed),
+                "values": None if self.values is None else {k: _tensor(getattr(self.values, k)) for k in AgentValues.FIELDS}}
+
+    @classmethod
+    def from_state(cls, s: Mapping[str, Any]) -> "AgentContribution":
+        """to_state's inverse."""
+        values = None if s["values"] is None else AgentValues(**{k: _array(s["values"][k]) for k in AgentValues.FIELDS})
+        return cls(vehicle_id=int(s["vehicle_id"]), policy=s["policy"], critic=s["critic"], states=_array(s["states"]),
+                   group_version_used=int(s["group_version_used"]), meta=dict(s["meta"]),
+                   driven_state_mean=_array(s["driven_state_mean"]), values=values,
+                   networks_version=int(s["networks_version"]), sample_seed=s["sample_seed"])
+
+
+def _tensor(a: Any) -> torch.Tensor | None:
+    return None if a is None else torch.as_tensor(np.array(a, copy=True))
+
+
+def _array(t: torch.Tensor | None) -> np.ndarray | None:
+    return None if t is None else t.numpy()
+
 
 @dataclass
 class SegmentOutput:

@@ -253,16 +253,19 @@ def test_warm_start_continues_the_previous_fit():
 @pytest.mark.parametrize("algo", ["shared", "subgroup"])
 def test_coordinator_checkpoint_carries_the_warm_regression(algo, tmp_path, bc_cache):
     """A coordinator restored from its checkpoint (CheckpointDir, weights_only) holds the group policy and
-    the Adam state of the one it was saved from, and its next update is the same, bit for bit."""
+    the Adam state of the one it was saved from and every vehicle's latest contribution, and its next
+    update is the same, bit for bit, also when only one vehicle has sent a new one (each update regresses
+    on the latest contribution of every vehicle)."""
     cfg = tiny_config(algo, bc_cache)
     cfg.agent.hidden_sizes = HIDDEN
     cfg.sharing = dataclasses.replace(CFG, num_subgroups=2)
     init = GroupPolicyLearner(OBS, ACT, HIDDEN, CFG, seed=7).published().weights
     a = Coordinator(cfg, init, OBS, ACT)
 
-    def feed(coordinator, seed):
+    def feed(coordinator, seed, vehicles=(0, 1)):
         for c in _networks(2, seed):
-            coordinator.submit(SegmentOutput(c.vehicle_id, 1, False, contribution=_as_values(c, CFG)))
+            if c.vehicle_id in vehicles:
+                coordinator.submit(SegmentOutput(c.vehicle_id, 1, False, contribution=_as_values(c, CFG)))
         return coordinator.update()
 
     feed(a, 0)
@@ -277,7 +280,7 @@ def test_coordinator_checkpoint_carries_the_warm_regression(algo, tmp_path, bc_c
         for p in sa:
             assert all(torch.equal(sa[p][k], sb[p][k]) for k in sa[p])
         assert _same(la.net.state_dict(), lb.net.state_dict())
-    da, db = feed(a, 1), feed(b, 1)
+    da, db = feed(a, 1, vehicles=(0,)), feed(b, 1, vehicles=(0,))
     assert da["version"] == db["version"] == 2 and da["final_loss"] == db["final_loss"]
     assert _same(a.latest().weights, b.latest().weights)
     for pa, pb in zip(a.latest().policies, b.latest().policies):

@@ -433,3 +433,34 @@ def test_the_policy_step_schedule_scales_every_policy_kl_bound(monkeypatch, half
     assert seen["anchor_kl_loss"] == [(cfg.anchor_kl_continuous, cfg.anchor_kl_discrete)] * 3
     with pytest.raises(ConfigError, match="agent.policy_step_halflife"):
         small_cfg(policy_step_halflife=-1.0)
+
+
+def test_learners_begun_from_one_start_and_a_reloaded_learning_state_keep_their_own_adam_moments():
+    """Optimizer.load_state_dict keeps the tensors it is given and Adam steps them in place: two vehicles
+    begun from one start (the serial runner's fleet) must not share their critic's moments, and a rollback's
+    saved learning state must not move with the learner that reloaded it."""
+    import copy
+
+    from fleet_ray.agents.bc import StartingPoint
+
+    space = SPACES["hybrid"]
+    donor = MPOLearner(OBS, space, small_cfg(), seed=0)
+    fill(donor, space)
+    donor.update()
+    experience, _ = donor.export_transitions(0)
+    start = StartingPoint(donor.policy_weights(), donor.critic_weights(), experience, {},
+                          copy.deepcopy(donor.critic_opt.state_dict()))
+    kept_start = copy.deepcopy(start.critic_opt)
+    a, b = MPOLearner(OBS, space, small_cfg(), seed=1), MPOLearner(OBS, space, small_cfg(), seed=2)
+    start.begin(a)
+    start.begin(b)
+    b_before = copy.deepcopy(b.critic_opt.state_dict())
+    a.update()
+    assert a.counters["critic_steps"] > 0
+    assert_same(b.critic_opt.state_dict(), b_before)
+    assert_same(start.critic_opt, kept_start)
+    saved = a.learning_state()
+    a.load_learning_state(saved)
+    kept = copy.deepcopy(saved)
+    a.update()
+    assert_same(saved, kept)

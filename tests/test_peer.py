@@ -23,7 +23,7 @@ import torch
 
 from fleet_ray.config import SharingConfig
 from fleet_ray.core import AgentContribution, AgentValues
-from fleet_ray.fleet.peer import LocalPeers, PeerGroup, contribution_from_state, contribution_state, peer_seed
+from fleet_ray.fleet.peer import LocalPeers, PeerGroup, peer_seed
 from fleet_ray.fleet.run import run
 from fleet_ray.validation import ConfigError
 from fleet_config import tb_tags, tiny_config, train_cli
@@ -184,7 +184,7 @@ def test_the_checkpoint_carries_the_fit_and_the_contributions_held(bc_cache):
     pb, _ = b.update(own, peers)
     assert a.last_fit == b.last_fit and _same(pa.weights, pb.weights)
     c = a.held[a.last_fit[1]][1]
-    back = contribution_from_state(contribution_state(c))
+    back = AgentContribution.from_state(c.to_state())
     assert back.nbytes == c.nbytes and back.networks_version == c.networks_version
     assert all(np.array_equal(getattr(back.values, k), getattr(c.values, k)) for k in AgentValues.FIELDS)
 

@@ -9,6 +9,7 @@ keeps some exploration for MPO to work with (a perfect clone of a deterministic 
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 from dataclasses import dataclass
@@ -53,8 +54,9 @@ class StartingPoint:
         learner.load_policy_weights(self.policy)
         learner.set_anchor(self.policy)
         learner.load_critic_weights(self.critic)
-        if self.critic_opt is not None:
-            learner.critic_opt.load_state_dict(self.critic_opt)
+        if self.critic_opt is not None:  # a copy: Optimizer.load_state_dict keeps the tensors it is given, and
+            # Adam steps them in place, so learners begun from one start would share their critic's moments
+            learner.critic_opt.load_state_dict(copy.deepcopy(self.critic_opt))
         learner.observe_batch(self.experience)
 
 

@@ -480,8 +480,8 @@ class MPOLearner:
     def load_learning_state(self, state: Mapping[str, Any]) -> None:
         """Put the LEARNING_STATE parts back (the acting copy follows the policy); the counters, generators,
         anchor and buffer go on."""
-        for name in self.LEARNING_STATE:
-            getattr(self, name).load_state_dict(state[name])
+        for name in self.LEARNING_STATE:  # copies: an optimiser keeps the tensors it loads and steps them in place
+            getattr(self, name).load_state_dict(copy.deepcopy(state[name]))
         if self.actor is not self.policy:
             self.actor.load_state_dict(self.policy.state_dict())
 

@@ -98,10 +98,18 @@ class Coordinator:
 
     # ----- state ----------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {"learner": self.learner.state_dict(), "updates": self.updates, "left": sorted(self._left)}
+        """The learner, the update count, the vehicles that left and every vehicle's latest contribution
+        (each update regresses on all of them, not only on those new since the last)."""
+        with self._lock:
+            held = [c.to_state() for _, c in sorted(self._contributions.items())]
+        return {"learner": self.learner.state_dict(), "updates": self.updates, "left": sorted(self._left),
+                "contributions": held}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.learner.load_state_dict(state["learner"])
         self.updates = int(state["updates"])
         self._left = {int(v) for v in state.get("left", [])}
+        # absent in checkpoints written before they were kept: the first update then has the new ones only
+        held = (AgentContribution.from_state(c) for c in state.get("contributions", []))
+        self._contributions = {c.vehicle_id: c for c in held}
         self._published = self.learner.published()

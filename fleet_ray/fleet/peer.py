@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from fleet_ray.agents.replay import rng_state_in, rng_state_out
-from fleet_ray.core import AgentContribution, AgentValues, GroupPolicy, PeerExchange, PeerOffer
+from fleet_ray.core import AgentContribution, GroupPolicy, PeerExchange, PeerOffer
 
 if TYPE_CHECKING:
     from fleet_ray.config import RunConfig
@@ -157,42 +157,14 @@ class PeerGroup:
         """The group learner (policy, Adam state, generator, version), the draw stream, the vehicle's own
         latest contribution and the peers' held ones: tensors, numbers, strings, lists and dicts only."""
         return {"learner": self.learner.state_dict(), "rng": rng_state_out(self.rng),
-                "own": None if self.own is None else contribution_state(self.own),
-                "held": [{"vehicle": v, "token": token, "contribution": contribution_state(c)}
+                "own": None if self.own is None else self.own.to_state(),
+                "held": [{"vehicle": v, "token": token, "contribution": c.to_state()}
                          for v, (token, c) in sorted(self.held.items())]}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         self.learner.load_state_dict(state["learner"])
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = rng_state_in(state["rng"])
-        self.own = None if state["own"] is None else contribution_from_state(state["own"])
-        self.held = {int(h["vehicle"]): (str(h["token"]), contribution_from_state(h["contribution"]))
+        self.own = None if state["own"] is None else AgentContribution.from_state(state["own"])
+        self.held = {int(h["vehicle"]): (str(h["token"]), AgentContribution.from_state(h["contribution"]))
                      for h in state["held"]}
-
-
-def _tensor(a: Any) -> torch.Tensor | None:
-    return None if a is None else torch.as_tensor(np.array(a, copy=True))
-
-
-def _array(t: torch.Tensor | None) -> np.ndarray | None:
-    return None if t is None else t.numpy()
-
-
-def contribution_state(c: AgentContribution) -> dict[str, Any]:
-    """An AgentContribution as tensors, numbers and dicts (loadable with torch.load(weights_only=True))."""
-    return {"vehicle_id": int(c.vehicle_id), "policy": None if c.policy is None else dict(c.policy),
-            "critic": None if c.critic is None else dict(c.critic), "states": _tensor(c.states),
-            "group_version_used": int(c.group_version_used), "meta": {k: float(v) for k, v in c.meta.items()},
-            "driven_state_mean": _tensor(c.driven_state_mean), "networks_version": int(c.networks_version),
-            "sample_seed": None if c.sample_seed is None else int(c.sample_seed),
-            "values": None if c.values is None else {k: _tensor(getattr(c.values, k)) for k in AgentValues.FIELDS}}
-
-
-def contribution_from_state(s: Mapping[str, Any]) -> AgentContribution:
-    """contribution_state's inverse."""
-    values = None if s["values"] is None else AgentValues(**{k: _array(s["values"][k]) for k in AgentValues.FIELDS})
-    return AgentContribution(
-        vehicle_id=int(s["vehicle_id"]), policy=s["policy"], critic=s["critic"], states=_array(s["states"]),
-        group_version_used=int(s["group_version_used"]), meta=dict(s["meta"]),
-        driven_state_mean=_array(s["driven_state_mean"]), values=values, networks_version=int(s["networks_version"]),
-        sample_seed=s["sample_seed"])
