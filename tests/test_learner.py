@@ -88,6 +88,36 @@ def test_the_group_term_reports_when_and_how_hard_it_acts_in_either_form():
     assert diags["band"]["loss_group"] == 0.0 and diags["penalty"]["loss_group"] > 0
 
 
+
+def test_the_anchor_centred_on_the_group_measures_its_kl_to_the_group_policy():
+    """agent.anchor_centre=group: the anchor's trust region is around the group policy, so its KLs are the
+    group term's; with the start as the centre they are the KLs to the starting policy (here far apart)."""
+    space = SPACES["hybrid"]
+    group = GroupPolicy(3, MPOLearner(OBS, space, small_cfg(), seed=5).policy_weights())
+    diags = {}
+    for centre in ("start", "group"):
+        learner = MPOLearner(OBS, space, small_cfg(anchor_centre=centre, anchor_kl_continuous=0.01), seed=0)
+        learner.set_anchor(learner.policy_weights())
+        fill(learner, space)
+        diags[centre] = learner.update(group)
+    g, s = diags["group"], diags["start"]
+    assert g["kl_anchor_c"] == pytest.approx(g["kl_group_c"], rel=1e-5)
+    assert g["kl_anchor_d"] == pytest.approx(g["kl_group_d"], rel=1e-5)
+    assert s["kl_anchor_c"] < 0.1 * s["kl_group_c"] and s["kl_anchor_d"] < 0.1 * s["kl_group_d"]
+    alone = {}  # no group policy (the individual scheme, or before the first one): the start either way
+    for centre in ("start", "group"):
+        learner = MPOLearner(OBS, space, small_cfg(anchor_centre=centre, anchor_kl_continuous=0.01), seed=0)
+        learner.set_anchor(learner.policy_weights())
+        fill(learner, space)
+        alone[centre] = learner.update()
+    assert {k: v for k, v in alone["group"].items() if k != "update_time_s"} == {
+        k: v for k, v in alone["start"].items() if k != "update_time_s"}
+
+
+def test_an_unknown_anchor_centre_is_refused_by_name():
+    with pytest.raises(ConfigError, match="agent.anchor_centre"):
+        small_cfg(anchor_centre="fleet")
+
 def test_greedy_act_is_deterministic_and_logp_matches_distribution():
     learner = MPOLearner(OBS, SPACES["hybrid"], small_cfg(), seed=0)
     obs = np.array([0.3, -0.2, 0.1], np.float32)

@@ -42,6 +42,10 @@ class MPOConfig:
     # 0 switches a part's bound off (the paper's plain MPO).
     anchor_kl_continuous: float = 0.001  # eps_ac: bound of the torque part
     anchor_kl_discrete: float = 0.3  # eps_ad: bound of the gear part
+    # The anchor's centre: "start" (pi_0, the common starting policy) or "group" (the group policy the
+    # vehicle is regularised towards, where it has one: a trust region that moves with the fleet; pi_0
+    # until the first group policy arrives and for schemes without one).
+    anchor_centre: str = "start"
     init_alpha_anchor: float = 1.0
     init_temperature: float = 1.0  # eta_c, eta_d at start
     init_alpha_mean: float = 1.0  # Lagrange multipliers at start (Acme defaults)
@@ -108,6 +112,8 @@ class MPOConfig:
                 f">= retrace_steps ({self.retrace_steps})")
         require(self.group_kl_form in ("band", "penalty"), "agent.group_kl_form", self.group_kl_form,
                 "'band' or 'penalty'")
+        require(self.anchor_centre in ("start", "group"), "agent.anchor_centre", self.anchor_centre,
+                "'start' or 'group'")
         require(self.discrete_estep in ("sampled", "exact"), "agent.discrete_estep", self.discrete_estep,
                 "'sampled' or 'exact'")
         require(self.sample_eval_dtype in ("auto", "float32", "bfloat16"), "agent.sample_eval_dtype",

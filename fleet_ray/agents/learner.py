@@ -370,7 +370,8 @@ class MPOLearner:
     def _policy_loss(self, loss: torch.Tensor, e: _EStepInputs, w_c: torch.Tensor, w_d: torch.Tensor,
                      d_e: torch.Tensor, group: PolicyNet | None, diag: dict[str, torch.Tensor]) -> torch.Tensor:
         """`loss` (the E-step's) plus the M-step's weighted fit with its trust regions (paper Appendix A),
-        the group KL term (paper Eq. (agent)) and the anchor to the starting policy, from the one online
+        the group KL term (paper Eq. (agent)) and the anchor (to the starting policy, or to the group policy
+        with agent.anchor_centre=group), from the one online
         forward on the first T states of each sequence (summed in that order). Its diagnostics go into
         `diag`."""
         cfg, scale = self.cfg, self._bound_scale()
@@ -394,8 +395,11 @@ class MPOLearner:
             diag.update(d_g, group_pull=group_pull(loss_g, loss_c + loss_d, (mean, std, logits)))
             loss = loss + loss_g
         if self.anchor_net is not None and (cfg.anchor_kl_continuous > 0 or cfg.anchor_kl_discrete > 0):
-            with torch.no_grad():
-                a_mean, a_std, a_logits = self.anchor_net(e.states)
+            if group is not None and cfg.anchor_centre == "group":  # the trust region moves with the fleet
+                a_mean, a_std, a_logits = g_mean, g_std, g_logits
+            else:
+                with torch.no_grad():
+                    a_mean, a_std, a_logits = self.anchor_net(e.states)
             alpha_a = mpo.positive(self.duals.alpha_anchor)
             loss_a, d_a = mpo.anchor_kl_loss(mean, std, logits, a_mean, a_std, a_logits, alpha_a[0], alpha_a[1],
                                              cfg.anchor_kl_continuous, cfg.anchor_kl_discrete, e.mask)
