@@ -54,7 +54,7 @@ from fleet_ray.train import CONF_DIR, to_run_config
 
 METRICS = ("reward_per_step", "mpg", "accel_rmse", "shifts_per_km")
 # Learner diagnostics averaged per route (the anchor's KLs and multipliers show whether it binds).
-LEARNER_DIAG = ("loss_group", "kl_group_d", "kl_group_c", "temperature_d", "kl_estep_d", "q_mean",
+LEARNER_DIAG = ("loss_group", "group_active", "group_pull", "kl_group_d", "kl_group_c", "temperature_d", "kl_estep_d", "q_mean",
                 "kl_anchor_c", "kl_anchor_d", "alpha_anchor_c", "alpha_anchor_d", "kl_discrete", "policy_std",
                 "kl_mean", "kl_std", "temperature_c", "critic_loss")
 # Group-update diagnostics averaged per route (how much of the pool the advantage weights keep; the fit).

@@ -9,7 +9,9 @@ routes of the fleet mean with the min-max over vehicles and routes, and the chec
 - improvement (shared): last-5 fleet mean reward/step better than the shipped controller's and at
   least half-way to the tuned anchor, MPG >= shipped, accel RMSE <= shipped + 0.02;
 - lasting (`--blocks` prints it): the headroom closed per block of 10 routes, and whether the last
-  block keeps at least 60 % with no block after the best more than 10 points below it.
+  block keeps at least 60 % with no block after the best more than 10 points below it;
+- sharing (with `--blocks`, over the seeds run in both schemes): shared's spread across vehicles over
+  routes 30+ against individual's (at most half) and its fleet mean there (at least individual's).
 """
 from __future__ import annotations
 
@@ -64,9 +66,38 @@ def lasting(run: dict, ref: dict, block: int = 10, spread_from: int = 30) -> dic
     late = learned[spread_from:]
     spread = float(np.mean([max(v["reward_per_step"] for v in r["vehicles"]) - min(v["reward_per_step"] for v in r["vehicles"])
                             for r in late])) if late else float("nan")
+    # How often and how hard the group term acted there (route means of the learner's diagnostics; NaN
+    # where a run did not record them: individual runs, and runs before group_active was recorded).
+    acted = {k: float(np.mean([r["learner"][k] for r in late if k in r.get("learner", {})]))
+             if any(k in r.get("learner", {}) for r in late) else float("nan") for k in ("group_active", "loss_group")}
     return {"blocks": blocks, "best_block": best, "last_block": blocks[-1], "fall_after_best": fall,
             "spread_from_route": spread_from, "spread": spread,
+            "fleet_mean_late": float(np.mean([r["reward_per_step"]["mean"] for r in late])) if late else float("nan"),
+            "group_active_late": acted["group_active"], "loss_group_late": acted["loss_group"],
             "keeps": bool(blocks[-1] >= 60.0 and fall >= -10.0)}
+
+
+def shared_against_individual(out: list[dict]) -> dict:
+    """The issue's sharing check over the seeds that have both a shared and an individual run: per seed
+    the ratio of shared's spread across vehicles to individual's and the difference of their fleet means
+    (both over the learned routes from `spread_from_route` on); mean [min, max] over those seeds.
+    `holds` = the spread ratio at most 0.5 and the fleet-mean difference at least 0 in every seed."""
+    by: dict[tuple[str, int], dict] = {}
+    for v in out:
+        la = v["lasting"]
+        if la.get("blocks") and np.isfinite(la["spread"]):
+            if (v["scheme"], v["seed"]) in by:
+                return {"seeds": [], "error": f"{v['scheme']} seed {v['seed']} twice: pass one run of each to compare"}
+            by[v["scheme"], v["seed"]] = la
+    seeds = sorted(s for (scheme, s) in by if scheme == "shared" and ("individual", s) in by)
+    if not seeds:
+        return {"seeds": []}
+    ratio = [by["shared", s]["spread"] / by["individual", s]["spread"] for s in seeds]
+    gain = [by["shared", s]["fleet_mean_late"] - by["individual", s]["fleet_mean_late"] for s in seeds]
+    band = lambda xs: {"mean": float(np.mean(xs)), "min": float(np.min(xs)), "max": float(np.max(xs))}  # noqa: E731
+    return {"seeds": seeds, "spread_ratio": band(ratio), "fleet_mean_gain": band(gain),
+            "per_seed": [{"seed": s, "spread_ratio": r, "fleet_mean_gain": g} for s, r, g in zip(seeds, ratio, gain)],
+            "holds": bool(max(ratio) <= 0.5 and min(gain) >= 0.0)}
 
 
 def main() -> None:
@@ -91,7 +122,7 @@ def main() -> None:
                 r = dict(r, routes=r["routes"][:args.routes + 1])
             out.append(dict(verdicts(r, ref), file=Path(f).stem))
     if not args.markdown:
-        print(json.dumps({"reference": ref, "runs": out}))
+        print(json.dumps({"reference": ref, "runs": out, "shared_against_individual": shared_against_individual(out)}))
         return
     s, t = ref["shipped"], ref["tuned"]
     print(f"Shipped controller: {s['reward_per_step']:.4f} reward/step, {s['mpg']:.2f} MPG, RMSE {s['accel_rmse']:.3f}, "
@@ -107,15 +138,29 @@ def main() -> None:
               f"{v['max_vehicle_shifts_per_km']:.2f} | {'yes' if v['no_collapse'] else 'NO'} | {'yes' if v['improvement'] else 'no'} |")
     if args.blocks:
         print("\n| file | scheme | seed | headroom closed per block of 10 routes | best block | fall after it | last block | "
-              "spread across vehicles, routes 30+ | keeps its gains |")
-        print("|---|---|---:|---|---:|---:|---:|---:|---|")
+              "spread across vehicles, routes 30+ | group term active, routes 30+ | its loss | keeps its gains |")
+        print("|---|---|---:|---|---:|---:|---:|---:|---:|---:|---|")
+        show = lambda x, f: "–" if not np.isfinite(x) else f"{x:{f}}"  # noqa: E731
         for v in out:
             la = v["lasting"]
             if not la["blocks"]:
                 continue
             print(f"| {v['file']} | {v['scheme']} | {v['seed']} | {' / '.join(f'{b:.0f}' for b in la['blocks'])} % | "
                   f"{10 * la['best_block']}–{10 * la['best_block'] + 9} | {la['fall_after_best']:+.0f} | {la['last_block']:.0f} % | "
-                  f"{la['spread']:.4f} | {'yes' if la['keeps'] else 'no'} |")
+                  f"{la['spread']:.4f} | {show(100 * la['group_active_late'], '.0f')}{'' if np.isnan(la['group_active_late']) else ' %'} | "
+                  f"{show(la['loss_group_late'], '.5f')} | {'yes' if la['keeps'] else 'no'} |")
+        vs = shared_against_individual(out)
+        if "error" in vs:
+            print(f"\nShared against individual: not compared ({vs['error']}).")
+        if vs["seeds"]:
+            print("\n| seed | shared's spread / individual's, routes 30+ | shared − individual fleet mean, routes 30+ |")
+            print("|---:|---:|---:|")
+            for row in vs["per_seed"]:
+                print(f"| {row['seed']} | {row['spread_ratio']:.2f} | {row['fleet_mean_gain']:+.4f} |")
+            r, g = vs["spread_ratio"], vs["fleet_mean_gain"]
+            print(f"| mean [min, max] | {r['mean']:.2f} [{r['min']:.2f}, {r['max']:.2f}] | {g['mean']:+.4f} "
+                  f"[{g['min']:+.4f}, {g['max']:+.4f}] |\n\nSharing holds (spread at most half, mean at least "
+                  f"individual's, every seed): {'yes' if vs['holds'] else 'no'}")
     if args.by_scheme:
         print("\n| scheme | seeds | last 5: reward/step | spread across vehicles | MPG | accel RMSE | shifts/km | headroom closed |")
         print("|---|---|---|---|---|---|---|---|")
