@@ -90,7 +90,7 @@ def save_state(path: Path, cfg, eval_route, rows: list[dict], wall_s: float, veh
 
 
 def load_state(path: Path, cfg, eval_route, vehicles, coordinator) -> tuple[list[dict], float]:
-    """Put the fleet where save_state left it; (rows so far, wall seconds so far). SystemExit (exit 2)
+    """Put the fleet where save_state left it; (rows so far, wall seconds so far). SystemExit (exit 1)
     naming the path and the keys where the state is unreadable or was saved with another config."""
     try:
         state = load(path)
@@ -117,6 +117,7 @@ def load_state(path: Path, cfg, eval_route, vehicles, coordinator) -> tuple[list
 def run_fleet(cfg, eval_route, log, state: Path | None = None) -> tuple[list[dict], float]:
     """One serial fleet run; per route the fleet mean/min/max and every vehicle's figures, and the run's
     wall seconds. `state`: a file the fleet is saved to after every route and resumed from if present."""
+    t_run = time.perf_counter()
     torch.set_num_threads(cfg.agent.torch_threads)
     start = initial_policy(cfg)
     vehicles = [Vehicle(i, cfg, start, None) for i in range(cfg.fleet.size)]
@@ -145,7 +146,6 @@ def run_fleet(cfg, eval_route, log, state: Path | None = None) -> tuple[list[dic
                                        "min": float(np.min([e[m] for e in start_evals])),
                                        "max": float(np.max([e[m] for e in start_evals]))} for m in METRICS}}]
         wall_before = 0.0
-    t_run = time.perf_counter()
     for r in range(len(rows) - 1, cfg.fleet.num_routes):
         t0 = time.perf_counter()
         for v in vehicles:
