@@ -11,7 +11,8 @@ routes of the fleet mean with the min-max over vehicles and routes, and the chec
 - lasting (`--blocks` prints it): the headroom closed per block of 10 routes, and whether the last
   block keeps at least 60 % with no block after the best more than 10 points below it;
 - sharing (with `--blocks`, over the seeds run in both schemes): shared's spread across vehicles over
-  routes 30+ against individual's (at most half) and its fleet mean there (at least individual's).
+  routes 30+ (`--spread-from`) against individual's (at most half) and its fleet mean there (at least
+  individual's).
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 
-def verdicts(run: dict, ref: dict) -> dict:
+def verdicts(run: dict, ref: dict, spread_from: int = 30) -> dict:
     routes = run["routes"]
     start, learned = routes[0], routes[1:]
     shipped, tuned = ref["shipped"], ref["tuned"]
@@ -44,7 +45,7 @@ def verdicts(run: dict, ref: dict) -> dict:
         "worst_vehicle_drop_from_start": worst_drop, "max_vehicle_shifts_per_km": max_shifts,
         "no_collapse": bool(worst_drop >= -0.02 and max_shifts <= 3.0 * shipped["shifts_per_km"]),
         "fraction_of_headroom_closed": closed,
-        "lasting": lasting(run, ref),
+        "lasting": lasting(run, ref, spread_from=spread_from),
         "improvement": bool(last5["reward_per_step"] > shipped["reward_per_step"] and last5["reward_per_step"] >= half
                             and last5["mpg"] >= shipped["mpg"] and last5["accel_rmse"] <= shipped["accel_rmse"] + 0.02),
     }
@@ -107,6 +108,9 @@ def main() -> None:
     ap.add_argument("--routes", type=int, default=0,
                     help="judge only the first N learned routes of each run (0: all); a longer run of the same "
                          "seed and settings is deterministic, so its first N routes are the N-route run")
+    ap.add_argument("--spread-from", type=int, default=30,
+                    help="the spread across vehicles, the late fleet mean and the group term's activity are means "
+                         "over the learned routes from this one on (default 30: routes 30-59 of a 60-route run)")
     ap.add_argument("--by-scheme", action="store_true",
                     help="also a table per scheme over its seeds: mean [min, max over seeds] of the last-5 figures")
     ap.add_argument("--blocks", action="store_true",
@@ -120,7 +124,7 @@ def main() -> None:
         for _, r in sorted(d["runs"].items()):
             if args.routes:
                 r = dict(r, routes=r["routes"][:args.routes + 1])
-            out.append(dict(verdicts(r, ref), file=Path(f).stem))
+            out.append(dict(verdicts(r, ref, args.spread_from), file=Path(f).stem))
     if not args.markdown:
         print(json.dumps({"reference": ref, "runs": out, "shared_against_individual": shared_against_individual(out)}))
         return
@@ -138,7 +142,7 @@ def main() -> None:
               f"{v['max_vehicle_shifts_per_km']:.2f} | {'yes' if v['no_collapse'] else 'NO'} | {'yes' if v['improvement'] else 'no'} |")
     if args.blocks:
         print("\n| file | scheme | seed | headroom closed per block of 10 routes | best block | fall after it | last block | "
-              "spread across vehicles, routes 30+ | group term active, routes 30+ | its loss | keeps its gains |")
+              f"spread across vehicles, routes {args.spread_from}+ | group term active, routes {args.spread_from}+ | its loss | keeps its gains |")
         print("|---|---|---:|---|---:|---:|---:|---:|---:|---:|---|")
         show = lambda x, f: "–" if not np.isfinite(x) else f"{x:{f}}"  # noqa: E731
         for v in out:
@@ -153,7 +157,8 @@ def main() -> None:
         if "error" in vs:
             print(f"\nShared against individual: not compared ({vs['error']}).")
         if vs["seeds"]:
-            print("\n| seed | shared's spread / individual's, routes 30+ | shared − individual fleet mean, routes 30+ |")
+            print(f"\n| seed | shared's spread / individual's, routes {args.spread_from}+ | shared − individual fleet mean, "
+                  f"routes {args.spread_from}+ |")
             print("|---:|---:|---:|")
             for row in vs["per_seed"]:
                 print(f"| {row['seed']} | {row['spread_ratio']:.2f} | {row['fleet_mean_gain']:+.4f} |")
