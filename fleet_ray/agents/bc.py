@@ -181,7 +181,7 @@ NOT_START_FIELDS = ("actor_lr", "dual_lr", "num_batches", "xi_continuous", "xi_d
                     "epsilon_stddev", "epsilon_discrete", "discrete_estep", "tau_actor", "group_kl_discrete",
                     "group_kl_continuous", "group_kl_tolerance_discrete", "group_kl_tolerance_continuous",
                     "group_kl_form", "policy_step_halflife",
-                    "anchor_kl_continuous", "anchor_kl_discrete", "init_alpha_anchor", "init_temperature",
+                    "anchor_kl_continuous", "anchor_kl_discrete", "anchor_centre", "init_alpha_anchor", "init_temperature",
                     "init_alpha_mean", "init_alpha_stddev", "init_alpha_discrete", "min_replay_size",
                     "torch_threads")
 
