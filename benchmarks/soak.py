@@ -9,7 +9,8 @@ route. Prints one JSON object:
 - restarts: the kills, each actor's processes seen (its actor.pid), the driver's counts (summary.json);
 - rss: every actor's resident set (MB) after every route, its slope in MB per route fitted within each
   process (a restarted actor starts afresh) over the routes after the replay buffer is full, and the
-  largest; the driver's alongside (it holds the tables, which grow by design);
+  largest; the driver's alongside (it holds the tables, which grow by design); rss_parts the same
+  figures (no series) for its anonymous, file-backed and shared-memory parts;
 - fds: every actor's open file descriptors, the same way;
 - checkpoints: the size of checkpoints/ over time;
 - targets: 0 rows lost or duplicated, RSS slope within 1 MB per route per actor, descriptors flat,
@@ -54,22 +55,26 @@ RSS_SLOPE_TARGET_MB = 1.0  # MB per route per actor, after the buffer is full
 FD_GROWTH_TARGET = 4  # descriptors an actor's process may gain over the soak after the buffer is full
 CHECKPOINT_GROWTH_TARGET = 1.15  # the folder's largest size late in the soak over its largest early on
 COORDINATOR = "coordinator"
+# The parts of a resident set reported beside it (no series): growth in shmem is Ray's object store
+# mapped into the process, not memory the process holds on its own.
+RSS_PARTS = ("anon", "file", "shmem")
 # An actor's series: seconds, its route (the fleet's mean for the coordinator), its process (0, 1, ...), the value.
 SERIES_COLUMNS = ["t_s", "route", "process", "value"]
 
 
 # ----- what a process holds (Linux /proc) ------------------------------------------------------------
 def process_sample(pid: int) -> dict[str, float] | None:
-    """A process's resident set and its anonymous part (MB) and its open file descriptors, from /proc;
-    None once it is gone."""
+    """A process's resident set and its three parts (MB: anonymous, file-backed, and shared memory,
+    where Ray's object store is mapped) and its open file descriptors, from /proc; None once it is gone."""
     try:
         status = Path(f"/proc/{pid}/status").read_text()
         fds = len(os.listdir(f"/proc/{pid}/fd"))
     except (FileNotFoundError, ProcessLookupError, PermissionError):
         return None
     kb = {line.split(":")[0]: int(line.split()[1]) for line in status.splitlines()
-          if line.startswith(("VmRSS:", "RssAnon:"))}
-    return {"rss_mb": kb.get("VmRSS", 0) / 1024, "anon_mb": kb.get("RssAnon", 0) / 1024, "fds": float(fds)}
+          if line.startswith(("VmRSS:", "RssAnon:", "RssFile:", "RssShmem:"))}
+    return {"rss_mb": kb.get("VmRSS", 0) / 1024, "anon_mb": kb.get("RssAnon", 0) / 1024,
+            "file_mb": kb.get("RssFile", 0) / 1024, "shmem_mb": kb.get("RssShmem", 0) / 1024, "fds": float(fds)}
 
 
 def is_ray_worker(pid: int) -> bool:
@@ -356,6 +361,9 @@ def report(cfg: Any, args: argparse.Namespace, overrides: list[str], run_dir: Pa
                    "largest_slope_per_route": {"actor": worst, "mb": slopes.get(worst)},
                    "largest_mb": max((f["max"] for f in rss.values()), default=None),
                    "driver": actor_figures([s for s in sampler.samples if s["actor"] == "driver"], "rss_mb", fill)},
+        "rss_parts_mb": {part: {name: {k: v for k, v in f.items() if k != "series"}
+                                for name, f in actor_figures(actors, f"{part}_mb", fill).items()}
+                         for part in RSS_PARTS},
         "fds": {"per_actor": fds, "series_columns": SERIES_COLUMNS, "largest_growth_within_process": fd_growth},
         "checkpoints": ckpt,
         "targets": {

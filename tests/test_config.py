@@ -382,6 +382,8 @@ def test_embedded_ray_runs_without_its_metrics_unless_asked(monkeypatch):
     ray_runner._ray_init(_compose("ray=local", "ray.local_metrics=true").ray)
     assert calls[-1]["_system_config"] == {}
     assert calls[-1]["include_dashboard"] is False and calls[-1]["_node_ip_address"] == "127.0.0.1"
+    # a new runtime even beside a `ray start` cluster or a stale /tmp/ray/ray_current_cluster
+    assert calls[-1]["address"] == "local"
 
 
 def test_the_quick_and_paper_presets_validate_after_every_route_and_the_default_run_does_not():

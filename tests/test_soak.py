@@ -56,7 +56,9 @@ def test_process_figures_come_from_proc(soak, tmp_path):
     before = soak.process_sample(os.getpid())
     with open(tmp_path / "f", "w"):
         during = soak.process_sample(os.getpid())
-    assert before["rss_mb"] > 10 and before["anon_mb"] > 0
+    assert before["rss_mb"] > 10 and before["anon_mb"] > 0 and before["file_mb"] > 0 and before["shmem_mb"] >= 0
+    parts = before["anon_mb"] + before["file_mb"] + before["shmem_mb"]
+    assert parts == pytest.approx(before["rss_mb"], rel=0.05)  # the three parts make up the resident set
     assert during["fds"] == before["fds"] + 1
     (tmp_path / "a").mkdir()
     (tmp_path / "a" / "b.bin").write_bytes(b"x" * 1000)
@@ -98,6 +100,8 @@ def test_a_short_soak_counts_every_row_once_and_samples_every_actor(soak, tmp_pa
     assert out["targets"]["rows_lost_or_duplicated_0"]
     assert set(out["rss_mb"]["per_actor"]) == {"vehicle_0", "vehicle_1", "coordinator"}
     assert all(f["samples"] >= 1 and f["first"] > 0 for f in out["rss_mb"]["per_actor"].values())
+    assert set(out["rss_parts_mb"]) == {"anon", "file", "shmem"}
+    assert all(set(part) == set(out["rss_mb"]["per_actor"]) for part in out["rss_parts_mb"].values())
     assert out["checkpoints"]["max_mb"] > 0 and out["buffer_full_after_routes"] == 2
     assert out["summary"]["interrupted"] is True  # the clock stopped it
     # A row planted twice in the table is counted, and so is one taken out.

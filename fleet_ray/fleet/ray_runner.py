@@ -72,8 +72,11 @@ def _ray_init(rc: RayConfig) -> None:
         for key, value in QUIET_LOCAL_ENV.items():
             os.environ.setdefault(key, value)
         system_config = dict(QUIET_LOCAL_SYSTEM_CONFIG)
-    # embedded, loopback only; token authentication stays on (Ray's default)
-    ray.init(include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=True,
+    # embedded, loopback only; token authentication stays on (Ray's default). address="local" always
+    # starts a new runtime: with no address Ray would join RAY_ADDRESS, or the cluster named in
+    # /tmp/ray/ray_current_cluster (a `ray start` on the laptop, or a stale file a killed run left),
+    # and refuse the _system_config.
+    ray.init(address="local", include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=True,
              configure_logging=True, logging_level=logging.WARNING, _system_config=system_config)
 
 
