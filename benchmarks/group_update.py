@@ -32,7 +32,7 @@ from fleet_ray.core import AgentContribution
 from fleet_ray.env.environment import OBS_HIGH, OBS_LOW
 from fleet_ray.sharing import CentralLearner, GroupPolicyLearner, SharingConfig
 from fleet_ray.sharing.batched import agent_values
-from fleet_ray.timing import matmul_peak_gflops
+from fleet_ray.timing import machine, matmul_peak_gflops
 
 OBS = gym.spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
 ACT = gym.spaces.Tuple((gym.spaces.Box(-18e3, 18e3, (1,), np.float32), gym.spaces.Discrete(3)))
@@ -171,7 +171,7 @@ def main() -> None:
                                                    "min": round(min(value_pass), 4), "max": round(max(value_pass), 4),
                                                    "agents_timed": len(value_pass), "torch_threads": a.vehicle_threads}
     out = {"benchmark": "group_update", "device": a.device, "torch_threads": a.threads,
-           "cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
+           "cpu": platform.processor() or platform.machine(), "machine": machine(), "torch": torch.__version__,
            "states_per_agent": a.states, "iterations": a.iterations, "hidden": a.hidden, "num_action_samples": a.samples,
            "value_action_sampling": a.value_sampling, "minibatch_size": a.minibatch, "repeats": a.repeats,
            "contributions": modes,

@@ -1,7 +1,10 @@
 """The stopwatch of the learners' phase timings (timings.parquet, the benchmarks)."""
 from __future__ import annotations
 
+import os
+import platform
 import time
+from pathlib import Path
 
 import torch
 
@@ -38,3 +41,20 @@ def matmul_peak_gflops(dtypes: tuple[str, ...] = ("float32", "bfloat16"), n: int
             times.append(device_now(dev) - t0)
         out[name] = round(2 * n ** 3 / sorted(times)[repeats // 2] / 1e9, 1)
     return out
+
+
+def machine() -> dict[str, object]:
+    """What a timing was measured on: the CPU's model name (Linux /proc/cpuinfo, else platform), its
+    logical CPUs, whether it multiplies bf16 natively (dtype "auto" picks bf16 only there), and the GPU."""
+    from fleet_ray.agents.networks import native_bf16
+
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu_model": model, "logical_cpus": os.cpu_count(), "native_bf16_cpu": native_bf16(torch.device("cpu")),
+            "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
