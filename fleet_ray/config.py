@@ -48,6 +48,10 @@ class FleetConfig:
     # `critic_probe_states` fixed states of the evaluation route (`critic_probe_rollouts` rollouts of
     # `critic_probe_horizon` steps each, then the critic's bootstrap).
     critic_probe_every: int = 5
+    # After every route each vehicle is evaluated on the evaluation route with its greedy policy and,
+    # if `eval_stochastic`, once more with its stochastic (acting) policy, from a generator of its own
+    # (the stoch_* columns; NaN when off). Off halves the evaluation's cost and changes nothing else.
+    eval_stochastic: bool = True
     critic_probe_states: int = 8
     critic_probe_horizon: int = 100
     critic_probe_rollouts: int = 2

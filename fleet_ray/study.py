@@ -68,12 +68,17 @@ SCALES: dict[str, Scale] = {
     # (two updates per route: 60 updates, where the quick preset's 20-route runs peak), the fleet sizes
     # that carry the claims. docs/results.md gives the wall time measured for each part.
     "study": Scale("quick", {"s1": 30, "s2": 30, "s3": 30}, s2_sizes=(1, 5, 10), s3_size=6,
-                   part_overrides={p: ("scenario.route_length_s=1250", "fleet.update_interval_s=625")
+                   # the evaluation after every route with the greedy policy only (the claims use it):
+                   # the evaluation routes are longer than these training routes (S-I's 20,474 steps)
+                   part_overrides={p: ("scenario.route_length_s=1250", "fleet.update_interval_s=625",
+                                       "fleet.eval_stochastic=false")
                                    for p in ("s1", "s2", "s3", "ablation")},
-                   note="preset=quick (20 batches of 512 per update, 3x128 nets), 30 routes of 1,250 s",
+                   note="preset=quick (20 batches of 512 per update, 3x128 nets), 30 routes of 1,250 s, "
+                        "greedy evaluation only",
                    # 35-40 s per route for 5 vehicles, two runs side by side (benchmarks/learning.py, Dec 2026)
                    cpu_s_per_vehicle_route=7.5,
-                   # benchmarks/results/study_pre_rollback/s3_adaptation/individual_n6_s0/summary.json: 1,703 CPU s over 180 vehicle-routes
+                   # benchmarks/results/study_pre_rollback/s3_adaptation/individual_n6_s0/summary.json: 1,703 CPU s
+                   # over 180 vehicle-routes, with the stochastic evaluation too (an upper bound now)
                    measured_cpu_s={"s3": 9.5}),
     # The paper's Appendix B and its route counts; for a cluster.
     "paper": Scale("paper", {"s1": 100, "s2": 100, "s3": 60}, s2_sizes=(1, 2, 3, 5, 7, 10), s3_size=15,

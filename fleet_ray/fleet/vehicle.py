@@ -204,9 +204,12 @@ class Vehicle:
         row = dict(evaluate(lambda o: self.learner.act(o, greedy=True)[0], self.scenario.eval_route, self.cfg.env))
         # The stochastic policy beside the greedy one (it is what drives and what the critic judges); its
         # own generator, so the evaluation leaves the training stream of random numbers untouched.
-        eval_rng = np.random.default_rng([vehicle_seed(self.cfg.seed, self.id), self.routes_done])
-        with self.learner.acting_with(eval_rng):
-            stoch = evaluate(lambda o: self.learner.act(o)[0], self.scenario.eval_route, self.cfg.env)
+        # fleet.eval_stochastic=false: not driven, NaN columns.
+        stoch: dict[str, Any] = {k: float("nan") for k in STOCHASTIC_METRICS}
+        if self.cfg.fleet.eval_stochastic:
+            eval_rng = np.random.default_rng([vehicle_seed(self.cfg.seed, self.id), self.routes_done])
+            with self.learner.acting_with(eval_rng):
+                stoch = evaluate(lambda o: self.learner.act(o)[0], self.scenario.eval_route, self.cfg.env)
         row.update({f"stoch_{k}": float(stoch[k]) for k in STOCHASTIC_METRICS})
         row.update(self.critic_probe(), **validation)
         used = self.group_version
