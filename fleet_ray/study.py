@@ -16,7 +16,7 @@ import shutil
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -194,6 +194,22 @@ def train_command(run: StudyRun, scale: Scale, run_dir: Path, ray_mode: str) -> 
     return cmd
 
 
+def measured_costs(done: Sequence[StudyRun], results: Path) -> dict[str, float]:
+    """Per part, the CPU seconds per vehicle-route its finished runs spent (their summary.json's
+    busy_cpu_s over their rows), where at least one has finished: the cost table's measured figure."""
+    spent: dict[str, list[float]] = {}
+    for run in done:
+        try:
+            summary = json.loads((results / run.name / DONE_FILE).read_text())
+            cpu, rows = float(summary["busy_cpu_s"]), int(summary["rows"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if rows > 0 and cpu > 0:
+            acc = spent.setdefault(run.part, [0.0, 0.0])
+            acc[0], acc[1] = acc[0] + cpu, acc[1] + rows
+    return {part: cpu / rows for part, (cpu, rows) in spent.items()}
+
+
 def cost_table(runs: Sequence[StudyRun], scale: Scale) -> list[str]:
     """Per part: runs, vehicle-routes, the route length, the measured CPU s per vehicle-route (scaled to
     the part's route length) and the estimated CPU hours, as aligned text lines."""
@@ -219,6 +235,9 @@ def run_study(runs: Sequence[StudyRun], scale: Scale, scale_name: str, outputs: 
     unfinished runs keep their checkpoints, and a re-run of the study continues them)."""
     out_root, res_root = outputs / f"study_{scale_name}", results / scale_name
     todo = [r for r in runs if not is_done(r, res_root)]
+    # the cost of a part measured on its finished runs replaces the scale's figure for it
+    scale = replace(scale, measured_cpu_s={**scale.measured_cpu_s,
+                                           **measured_costs([r for r in runs if is_done(r, res_root)], res_root)})
     log(f"study scale={scale_name} ({scale.note}): {len(runs)} runs, {len(runs) - len(todo)} done, "
         f"{len(todo)} to run, {jobs} at a time; results in {res_root}")
     costs = [scale.cost_cpu_s(r) for r in todo]

@@ -101,3 +101,21 @@ def test_study_script_dry_run_lists_the_runs(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "3 runs, 0 done, 3 to run" in proc.stdout
     assert "s3_adaptation/shared_n3_s0" in proc.stdout
+
+
+def test_the_cost_table_takes_a_parts_cost_from_its_finished_runs(tmp_path):
+    """A part with a finished run is costed at its measured CPU s per vehicle-route (busy_cpu_s over
+    rows of its summary.json); a part without one keeps the scale's estimate."""
+    scale = SCALES["study"]
+    runs = study_runs(scale, ["s2", "s1"], [0])
+    done = next(r for r in runs if r.part == "s2" and r.fleet_size == 5)
+    res = tmp_path / "results" / "study" / done.name
+    res.mkdir(parents=True)
+    (res / "summary.json").write_text(json.dumps({"interrupted": False, "busy_cpu_s": 1500.0, "rows": 150}))
+    lines: list[str] = []
+    assert run_study(runs, scale, "study", tmp_path / "out", tmp_path / "results", dry_run=True, log=lines.append) == 0
+    table = {line.split()[0]: line for line in lines if line.split() and line.split()[0] in ("s1", "s2")}
+    assert table["s2"].split()[-2:] == [f"{sum(r.fleet_size * r.routes for r in runs if r.part == 's2' and r is not done) * 10.0 / 3600:.2f}", "measured"]
+    assert table["s2"].split()[4] == "10.00"  # 1,500 CPU s over 150 vehicle-routes
+    assert table["s1"].split()[-1] == "estimated"
+    assert any("1 done" in line for line in lines)
