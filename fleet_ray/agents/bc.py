@@ -320,7 +320,7 @@ def clone_oem_policy(env_cfg: Any, cfg: MPOConfig, seed: int, cache_dir: str | P
     holds the teacher agreement and `evaluate()` metrics of the OEM controller and of the greedy
     clone on `eval_route` (keys `oem_*`, `clone_*`) and the critic warm-up's final losses.
     """
-    from fleet_ray.env import OEMController, evaluate, make_env
+    from fleet_ray.env import OEMController, make_env
     from fleet_ray.env.environment import AFTERSTATE_INDEX, AFTERSTATE_OFFSET, GEAR_ACTION_MASK_OBS
     from fleet_ray.routes import list_cycles, load_cycle
 

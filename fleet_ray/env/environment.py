@@ -232,7 +232,7 @@ class PowertrainEnv(gym.Env):
         if self._k < 0 or self._k >= self._steps:
             raise RuntimeError("PowertrainEnv.step() called before reset() or after the episode ended")
         torque_req, shift = self._parse_action(action)
-        c, v, gear = self.config, self._v, self._gear
+        c, gear = self.config, self._gear
         new_gear, shifted = self._select_gear(shift)
         rpm, t_eng, t_wheel, engaged = self._split_torque(torque_req, new_gear, shifted)
         fuel_rate = pt.fuel_rate_gps(self._tab, rpm, t_eng)

@@ -195,7 +195,7 @@ def _run(cfg: RunConfig, run_dir: Path, quiet: bool) -> dict[str, Any]:
         torch.set_num_threads(cfg.agent.torch_threads)
     progress.phase(starting_policy_phase(cfg))
     start = initial_policy(cfg)
-    init, bc_report = start.policy, start.report
+    bc_report = start.report
     probe = PowertrainEnv(scenario.eval_route, cfg.env, randomize=False)
     spaces = (probe.observation_space, probe.action_space)
     # The controller every vehicle's clone starts from and the tuned table, on the same evaluation
