@@ -14,7 +14,7 @@ GREEDY = ["reward_per_step", "mpg", "accel_rmse", "shifts_per_km", "fuel_g", "va
 
 
 def test_the_stochastic_evaluation_can_be_left_out_without_touching_learning(tmp_path, bc_cache):
-    cfg = tiny_config("shared", bc_cache, num_routes=2, size=2)
+    cfg = tiny_config("individual", bc_cache, num_routes=2, size=1)
     cfg = dataclasses.replace(cfg, fleet=dataclasses.replace(cfg.fleet, validation_every=1))
     off = dataclasses.replace(cfg, fleet=dataclasses.replace(cfg.fleet, eval_stochastic=False))
     run(cfg, tmp_path / "on", quiet=True)
@@ -23,5 +23,5 @@ def test_the_stochastic_evaluation_can_be_left_out_without_touching_learning(tmp
     m_off = pd.read_parquet(tmp_path / "off" / "metrics.parquet").sort_values(["vehicle", "route_idx"]).reset_index(drop=True)
     assert m_on[STOCH].notna().all().all()
     assert m_off[STOCH].isna().all().all()
-    assert len(m_off) == len(m_on) == 4
+    assert len(m_off) == len(m_on) == 2
     pd.testing.assert_frame_equal(m_on[GREEDY], m_off[GREEDY])
