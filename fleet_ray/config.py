@@ -50,7 +50,7 @@ class FleetConfig:
     critic_probe_every: int = 5
     # After every route each vehicle is evaluated on the evaluation route with its greedy policy and,
     # if `eval_stochastic`, once more with its stochastic (acting) policy, from a generator of its own
-    # (the stoch_* columns; NaN when off). Off halves the evaluation's cost and changes nothing else.
+    # (the stoch_* columns; NaN when off). Off leaves out that second drive and changes nothing else.
     eval_stochastic: bool = True
     critic_probe_states: int = 8
     critic_probe_horizon: int = 100
