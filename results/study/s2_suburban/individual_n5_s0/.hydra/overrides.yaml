@@ -1,0 +1,10 @@
+- preset=quick
+- scenario=s2_suburban
+- algo=individual
+- fleet.size=5
+- fleet.num_routes=30
+- seed=0
+- scenario.route_length_s=1250
+- fleet.update_interval_s=625
+- fleet.eval_stochastic=false
+- ray=serial
