@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import sys
 import tempfile
 import time
@@ -40,15 +39,16 @@ from fleet_ray.fleet.checkpoint import save_start
 from fleet_ray.fleet.ray_runner import CoordinatorWorker
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from coordinator_rss import ACT, HIDDEN, OBS, contributions  # noqa: E402
+from soak import process_sample  # noqa: E402
 
-PARTS = {"VmRSS": "rss_mb", "RssAnon": "anon_mb", "RssFile": "file_mb", "RssShmem": "shmem_mb"}
+# The resident set, its parts and the descriptors, as the soak samples them (benchmarks/soak.py).
+FIGURES = ("rss_mb", "anon_mb", "file_mb", "shmem_mb", "fds")
 
 
 def parts(pid: int) -> dict[str, float]:
-    kb = {line.split(":")[0]: int(line.split()[1]) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
-          if line.split(":")[0] in PARTS}
-    return {**{PARTS[k]: round(v / 1024, 1) for k, v in kb.items()}, "fds": float(len(os.listdir(f"/proc/{pid}/fd")))}
+    return {k: round(v, 1) for k, v in process_sample(pid).items()}
 
 
 class Feeder:
@@ -111,7 +111,7 @@ def main() -> None:
     ray.shutdown()
     late = [s for s in series if s["update"] >= args.warmup]
     slopes = {k: round(float(np.polyfit([s["update"] for s in late], [s[k] for s in late], 1)[0]), 4)
-              for k in [*PARTS.values(), "fds"]} if len(late) >= 2 else {}
+              for k in FIGURES} if len(late) >= 2 else {}
     print(json.dumps({"benchmark": "coordinator_rss_ray",
                       "command": " ".join(["python", "benchmarks/lab/coordinator_rss_ray.py"] + sys.argv[1:]),
                       "vehicles": args.vehicles, "states_per_agent": args.states, "hidden": HIDDEN,
