@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import platform
 import statistics
 import sys
 import time
@@ -171,7 +170,7 @@ def main() -> None:
                                                    "min": round(min(value_pass), 4), "max": round(max(value_pass), 4),
                                                    "agents_timed": len(value_pass), "torch_threads": a.vehicle_threads}
     out = {"benchmark": "group_update", "device": a.device, "torch_threads": a.threads,
-           "cpu": platform.processor() or platform.machine(), "machine": machine(), "torch": torch.__version__,
+           "machine": machine(), "torch": torch.__version__,
            "states_per_agent": a.states, "iterations": a.iterations, "hidden": a.hidden, "num_action_samples": a.samples,
            "value_action_sampling": a.value_sampling, "minibatch_size": a.minibatch, "repeats": a.repeats,
            "contributions": modes,
